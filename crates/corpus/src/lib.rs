@@ -1,1 +1,10 @@
-//! The motion corpus.
+//! The motion corpus: quality filters, versioned memory-mapped shards, normalization statistics,
+//! the held-out split, nested scale subsets and the window sampler.
+
+pub mod build;
+pub mod config;
+pub mod filters;
+pub mod sampler;
+pub mod split;
+pub mod stats;
+pub mod store;
