@@ -1,1 +1,521 @@
-//! (in progress)
+//! BVH reader: hierarchy and motion of any rig.
+//!
+//! Accepts any channel order per joint, position channels on any joint (they replace the OFFSET for
+//! that frame), any units, LF / CRLF / mixed line endings, tabs, `End Site`, `Frame Time: .0083333`,
+//! and gzipped files (`.gz`, detected by the magic bytes). Errors name the file and the line.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use crate::rotation::{add, Axis, EulerOrder, Quat, Vec3};
+
+/// What went wrong reading a BVH file.
+#[derive(Debug, thiserror::Error)]
+pub enum BvhError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    /// The file ends in `.gz` or starts with the gzip magic but does not inflate.
+    #[error("{path}: not a valid gzip stream: {source}")]
+    Gzip { path: PathBuf, source: std::io::Error },
+    /// A syntax or consistency problem at a line (1-based).
+    #[error("{path}:{line}: {message}")]
+    Syntax { path: PathBuf, line: usize, message: String },
+}
+
+/// One channel of a joint.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Channel {
+    /// Translation along an axis (source units).
+    Position(Axis),
+    /// Rotation about an axis (degrees in the file).
+    Rotation(Axis),
+}
+
+/// A joint of the hierarchy.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BvhJoint {
+    /// Joint name as written.
+    pub name: String,
+    /// Parent joint index (`None` for the root).
+    pub parent: Option<usize>,
+    /// Rest offset from the parent, in the parent's frame, source units.
+    pub offset: Vec3,
+    /// Channels in file order.
+    pub channels: Vec<Channel>,
+    /// Index of this joint's first channel within a motion line.
+    pub channel_start: usize,
+    /// Offset of the `End Site`, if the joint has one.
+    pub end_site: Option<Vec3>,
+    /// Rotation order of the joint's rotation channels (`None` if it has none).
+    pub rotation_order: Option<EulerOrder>,
+    /// Indices of the position channels for X, Y, Z within the joint's channels, if present.
+    pub position_channels: [Option<usize>; 3],
+}
+
+/// A parsed BVH file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Bvh {
+    /// Joints in file order (parents before children).
+    pub joints: Vec<BvhJoint>,
+    /// Seconds per frame.
+    pub frame_time: f64,
+    /// Channel values, `frames x channels`, row-major, as written (degrees, source units).
+    pub values: Vec<f32>,
+    /// Number of channels per frame.
+    pub channels: usize,
+}
+
+impl Bvh {
+    /// Read a `.bvh` or `.bvh.gz` file.
+    pub fn read(path: &Path) -> Result<Bvh, BvhError> {
+        let text = read_text(path)?;
+        Bvh::parse(&text, path)
+    }
+
+    /// Number of frames.
+    pub fn frames(&self) -> usize {
+        self.values.len().checked_div(self.channels).unwrap_or(0)
+    }
+
+    /// Frames per second.
+    pub fn fps(&self) -> f64 {
+        1.0 / self.frame_time
+    }
+
+    /// Index of a joint by exact name.
+    pub fn joint(&self, name: &str) -> Option<usize> {
+        self.joints.iter().position(|j| j.name == name)
+    }
+
+    /// The channel values of frame `t`.
+    pub fn frame(&self, t: usize) -> &[f32] {
+        &self.values[t * self.channels..(t + 1) * self.channels]
+    }
+
+    /// Local rotation of joint `j` in frame `t` (identity if the joint has no rotation channels).
+    pub fn local_rotation(&self, j: usize, frame: &[f32]) -> Quat {
+        let joint = &self.joints[j];
+        let Some(order) = joint.rotation_order else { return Quat::IDENTITY };
+        let mut angles = [0.0; 3];
+        let mut k = 0;
+        for (c, ch) in joint.channels.iter().enumerate() {
+            if let Channel::Rotation(_) = ch {
+                angles[k] = (frame[joint.channel_start + c] as f64).to_radians();
+                k += 1;
+            }
+        }
+        Quat::from_euler(order, angles)
+    }
+
+    /// Local translation of joint `j` in frame `t`: its position channels where present, else OFFSET.
+    pub fn local_translation(&self, j: usize, frame: &[f32]) -> Vec3 {
+        let joint = &self.joints[j];
+        let mut p = joint.offset;
+        for (axis, ch) in joint.position_channels.iter().enumerate() {
+            if let Some(c) = ch {
+                p[axis] = frame[joint.channel_start + c] as f64;
+            }
+        }
+        p
+    }
+
+    /// World positions of all joints with every rotation zero and OFFSETs as translations (the rest
+    /// pose the file's hierarchy describes).
+    pub fn zero_pose_positions(&self) -> Vec<Vec3> {
+        let mut p: Vec<Vec3> = Vec::with_capacity(self.joints.len());
+        for j in &self.joints {
+            let base = j.parent.map_or([0.0; 3], |q| p[q]);
+            p.push(add(base, j.offset));
+        }
+        p
+    }
+
+    /// Global rotations and world positions of all joints in frame `t`.
+    pub fn world(&self, t: usize) -> (Vec<Quat>, Vec<Vec3>) {
+        let frame = self.frame(t);
+        let mut g = Vec::with_capacity(self.joints.len());
+        let mut p: Vec<Vec3> = Vec::with_capacity(self.joints.len());
+        for (j, joint) in self.joints.iter().enumerate() {
+            let local_t = self.local_translation(j, frame);
+            let local_r = self.local_rotation(j, frame);
+            match joint.parent {
+                None => {
+                    g.push(local_r);
+                    p.push(local_t);
+                }
+                Some(q) => {
+                    p.push(add(p[q], g[q].rotate(local_t)));
+                    g.push(g[q] * local_r);
+                }
+            }
+        }
+        (g, p)
+    }
+
+    /// Parse BVH text; `path` is used in error messages only.
+    pub fn parse(text: &str, path: &Path) -> Result<Bvh, BvhError> {
+        Parser { path, lines: text.lines().enumerate().peekable() }.parse()
+    }
+}
+
+/// Read a file, inflating it when it is gzip (by magic bytes or a `.gz` name).
+pub fn read_text(path: &Path) -> Result<String, BvhError> {
+    let bytes = std::fs::read(path).map_err(|source| BvhError::Io { path: path.to_owned(), source })?;
+    let gz_name = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gz"));
+    let gz_magic = bytes.starts_with(&[0x1f, 0x8b]);
+    let raw = if gz_name || gz_magic {
+        if !gz_magic {
+            return Err(BvhError::Gzip {
+                path: path.to_owned(),
+                source: std::io::Error::new(std::io::ErrorKind::InvalidData, "missing gzip magic bytes 1f 8b"),
+            });
+        }
+        let mut out = Vec::with_capacity(bytes.len() * 4);
+        flate2::read::MultiGzDecoder::new(&bytes[..])
+            .read_to_end(&mut out)
+            .map_err(|source| BvhError::Gzip { path: path.to_owned(), source })?;
+        out
+    } else {
+        bytes
+    };
+    String::from_utf8(raw).map_err(|e| BvhError::Syntax {
+        path: path.to_owned(),
+        line: 0,
+        message: format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
+    })
+}
+
+struct Parser<'a, I: Iterator<Item = (usize, &'a str)>> {
+    path: &'a Path,
+    lines: std::iter::Peekable<I>,
+}
+
+impl<'a, I: Iterator<Item = (usize, &'a str)>> Parser<'a, I> {
+    fn err(&self, line: usize, message: impl Into<String>) -> BvhError {
+        BvhError::Syntax { path: self.path.to_owned(), line: line + 1, message: message.into() }
+    }
+
+    /// Next non-empty line as (index, trimmed text); `str::lines` leaves a trailing `\r` on CRLF lines.
+    fn next_line(&mut self) -> Option<(usize, &'a str)> {
+        for (i, l) in self.lines.by_ref() {
+            let t = l.trim();
+            if !t.is_empty() {
+                return Some((i, t));
+            }
+        }
+        None
+    }
+
+    fn expect_line(&mut self, what: &str, last: usize) -> Result<(usize, &'a str), BvhError> {
+        self.next_line().ok_or_else(|| self.err(last, format!("unexpected end of file, expected {what}")))
+    }
+
+    fn parse(mut self) -> Result<Bvh, BvhError> {
+        let (i, first) = self.next_line().ok_or_else(|| self.err(0, "empty file"))?;
+        if !first.eq_ignore_ascii_case("HIERARCHY") {
+            return Err(self.err(i, format!("expected HIERARCHY, found `{}`", clip(first))));
+        }
+        let mut joints: Vec<BvhJoint> = Vec::new();
+        // Stack of open blocks: Some(joint index) or None for an End Site.
+        let mut stack: Vec<Option<usize>> = Vec::new();
+        let mut pending: Option<(String, usize)> = None;
+        let mut channels = 0usize;
+        let mut last = i;
+        let motion_line = loop {
+            let (i, line) = self.expect_line("MOTION", last)?;
+            last = i;
+            let mut tok = line.split_whitespace();
+            let head = tok.next().unwrap_or("");
+            match head.to_ascii_uppercase().as_str() {
+                "ROOT" | "JOINT" => {
+                    if head.eq_ignore_ascii_case("ROOT") != stack.is_empty() {
+                        return Err(self.err(i, "ROOT must be the outermost block and JOINT nested in it"));
+                    }
+                    let name = tok.collect::<Vec<_>>().join(" ");
+                    if name.is_empty() {
+                        return Err(self.err(i, "joint without a name"));
+                    }
+                    pending = Some((name, i));
+                }
+                "END" => pending = Some((String::new(), i)),
+                "{" => {
+                    let (name, at) = pending.take().ok_or_else(|| self.err(i, "`{` without ROOT, JOINT or End Site"))?;
+                    if name.is_empty() {
+                        stack.push(None);
+                    } else {
+                        let parent = match stack.last() {
+                            Some(Some(p)) => Some(*p),
+                            Some(None) => return Err(self.err(at, "joint inside an End Site")),
+                            None => None,
+                        };
+                        if parent.is_none() && !joints.is_empty() {
+                            return Err(self.err(at, "a second ROOT is not supported"));
+                        }
+                        joints.push(BvhJoint {
+                            name,
+                            parent,
+                            offset: [0.0; 3],
+                            channels: Vec::new(),
+                            channel_start: channels,
+                            end_site: None,
+                            rotation_order: None,
+                            position_channels: [None; 3],
+                        });
+                        stack.push(Some(joints.len() - 1));
+                    }
+                }
+                "}" => {
+                    stack.pop().ok_or_else(|| self.err(i, "unbalanced `}`"))?;
+                }
+                "OFFSET" => {
+                    let mut v = [0.0; 3];
+                    for (k, slot) in v.iter_mut().enumerate() {
+                        let t = tok.next().ok_or_else(|| self.err(i, format!("OFFSET needs 3 numbers, found {k}")))?;
+                        *slot = parse_f64(t).ok_or_else(|| self.err(i, format!("bad number `{}` in OFFSET", clip(t))))?;
+                    }
+                    match stack.last() {
+                        Some(Some(j)) => joints[*j].offset = v,
+                        Some(None) => {
+                            let owner = stack.iter().rev().find_map(|s| *s).ok_or_else(|| self.err(i, "End Site outside a joint"))?;
+                            joints[owner].end_site = Some(v);
+                        }
+                        None => return Err(self.err(i, "OFFSET outside a joint")),
+                    }
+                }
+                "CHANNELS" => {
+                    let Some(Some(j)) = stack.last().copied() else {
+                        return Err(self.err(i, "CHANNELS outside a joint"));
+                    };
+                    let n_text = tok.next().ok_or_else(|| self.err(i, "CHANNELS without a count"))?;
+                    let n: usize = n_text.parse().map_err(|_| self.err(i, format!("bad channel count `{}`", clip(n_text))))?;
+                    let names: Vec<&str> = tok.collect();
+                    if names.len() != n {
+                        return Err(self.err(i, format!("CHANNELS says {n} but lists {}", names.len())));
+                    }
+                    let mut chans = Vec::with_capacity(n);
+                    for name in names {
+                        chans.push(parse_channel(name).ok_or_else(|| self.err(i, format!("unknown channel `{}`", clip(name))))?);
+                    }
+                    let rot_axes: Vec<Axis> =
+                        chans.iter().filter_map(|c| if let Channel::Rotation(a) = c { Some(*a) } else { None }).collect();
+                    let joint = &mut joints[j];
+                    joint.rotation_order = match rot_axes.len() {
+                        0 => None,
+                        3 => Some(EulerOrder::new([rot_axes[0], rot_axes[1], rot_axes[2]]).ok_or_else(|| {
+                            self.err(i, format!("rotation channels {rot_axes:?} repeat an axis consecutively"))
+                        })?),
+                        k => return Err(self.err(i, format!("a joint needs 0 or 3 rotation channels, found {k}"))),
+                    };
+                    for (c, ch) in chans.iter().enumerate() {
+                        if let Channel::Position(a) = ch {
+                            joint.position_channels[a.index()] = Some(c);
+                        }
+                    }
+                    joint.channel_start = channels;
+                    channels += n;
+                    joint.channels = chans;
+                }
+                "MOTION" => break i,
+                _ => return Err(self.err(i, format!("unexpected `{}` in HIERARCHY", clip(line)))),
+            }
+        };
+        if !stack.is_empty() {
+            return Err(self.err(motion_line, "MOTION before the hierarchy's blocks are closed"));
+        }
+        if joints.is_empty() {
+            return Err(self.err(motion_line, "no joints in HIERARCHY"));
+        }
+        let (i, frames_line) = self.expect_line("Frames:", motion_line)?;
+        let frames = header_value(frames_line, "frames:")
+            .and_then(|v| v.parse::<usize>().ok())
+            .ok_or_else(|| self.err(i, format!("expected `Frames: N`, found `{}`", clip(frames_line))))?;
+        let (i, time_line) = self.expect_line("Frame Time:", i)?;
+        let frame_time = header_value(time_line, "frame time:")
+            .and_then(parse_f64)
+            .filter(|t| *t > 0.0 && t.is_finite())
+            .ok_or_else(|| self.err(i, format!("expected `Frame Time: seconds > 0`, found `{}`", clip(time_line))))?;
+        let mut values = Vec::with_capacity(frames * channels);
+        let mut last = i;
+        for f in 0..frames {
+            let Some((i, line)) = self.next_line() else {
+                return Err(self.err(last, format!("truncated: Frames says {frames}, file ends after {f} motion lines")));
+            };
+            last = i;
+            let before = values.len();
+            for t in line.split_ascii_whitespace() {
+                let v = parse_f64(t).ok_or_else(|| self.err(i, format!("bad number `{}`", clip(t))))?;
+                values.push(v as f32);
+            }
+            let got = values.len() - before;
+            if got != channels {
+                return Err(self.err(i, format!("frame {f} has {got} values, the hierarchy has {channels} channels")));
+            }
+        }
+        if let Some((i, _)) = self.next_line() {
+            return Err(self.err(i, format!("more motion lines than Frames: {frames}")));
+        }
+        Ok(Bvh { joints, frame_time, values, channels })
+    }
+}
+
+fn header_value<'t>(line: &'t str, key: &str) -> Option<&'t str> {
+    let lower = line.get(..key.len())?;
+    lower.eq_ignore_ascii_case(key).then(|| line[key.len()..].trim())
+}
+
+fn parse_channel(name: &str) -> Option<Channel> {
+    let lower = name.to_ascii_lowercase();
+    let axis = Axis::parse(lower.chars().next()?)?;
+    match &lower[1..] {
+        "position" => Some(Channel::Position(axis)),
+        "rotation" => Some(Channel::Rotation(axis)),
+        _ => None,
+    }
+}
+
+/// Rust's float parser accepts `.0083333` and `-.5`. `nan` and `inf` parse too, on purpose: the
+/// corpus's NaN/Inf filter reports them as a rejection reason rather than a syntax error.
+fn parse_f64(t: &str) -> Option<f64> {
+    t.parse().ok()
+}
+
+fn clip(s: &str) -> String {
+    s.chars().take(40).collect()
+}
+
+/// Write a BVH (hierarchy as given, values as given). Used for fixtures and by the synthetic source.
+pub fn write(bvh: &Bvh) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::from("HIERARCHY\n");
+    let children = |p: Option<usize>| bvh.joints.iter().enumerate().filter(move |(_, j)| j.parent == p).map(|(i, _)| i);
+    fn rec(bvh: &Bvh, j: usize, depth: usize, s: &mut String, kids: &dyn Fn(Option<usize>) -> Vec<usize>) {
+        let ind = "  ".repeat(depth);
+        let joint = &bvh.joints[j];
+        let kw = if joint.parent.is_none() { "ROOT" } else { "JOINT" };
+        let _ = writeln!(s, "{ind}{kw} {}\n{ind}{{", joint.name);
+        let o = joint.offset;
+        let _ = writeln!(s, "{ind}  OFFSET {} {} {}", o[0], o[1], o[2]);
+        let names: Vec<String> = joint
+            .channels
+            .iter()
+            .map(|c| match c {
+                Channel::Position(a) => format!("{a:?}position"),
+                Channel::Rotation(a) => format!("{a:?}rotation"),
+            })
+            .collect();
+        let _ = writeln!(s, "{ind}  CHANNELS {} {}", names.len(), names.join(" "));
+        for k in kids(Some(j)) {
+            rec(bvh, k, depth + 1, s, kids);
+        }
+        if let Some(e) = joint.end_site {
+            let _ = writeln!(s, "{ind}  End Site\n{ind}  {{\n{ind}    OFFSET {} {} {}\n{ind}  }}", e[0], e[1], e[2]);
+        }
+        let _ = writeln!(s, "{ind}}}");
+    }
+    let kids = |p: Option<usize>| children(p).collect::<Vec<_>>();
+    for r in kids(None) {
+        rec(bvh, r, 0, &mut s, &kids);
+    }
+    let _ = writeln!(s, "MOTION\nFrames: {}\nFrame Time: {}", bvh.frames(), bvh.frame_time);
+    for t in 0..bvh.frames() {
+        let line: Vec<String> = bvh.frame(t).iter().map(|v| v.to_string()).collect();
+        let _ = writeln!(s, "{}", line.join(" "));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) const SMALL: &str = "HIERARCHY\nROOT Hips\n{\n\tOFFSET 0 0 0\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n\tJOINT Leg\n\t{\n\t\tOFFSET 0 -10 0\n\t\tCHANNELS 3 Zrotation Xrotation Yrotation\n\t\tEnd Site\n\t\t{\n\t\t\tOFFSET 0 -10 0\n\t\t}\n\t}\n}\nMOTION\nFrames: 2\nFrame Time: .0083333\n1 2 3 0 0 0 90 0 0\n1 2 3 0 0 0 0 90 0\n";
+
+    fn p() -> &'static Path {
+        Path::new("test.bvh")
+    }
+
+    #[test]
+    fn parses_small_file() {
+        let b = Bvh::parse(SMALL, p()).unwrap();
+        assert_eq!(b.joints.len(), 2);
+        assert_eq!(b.frames(), 2);
+        assert!((b.fps() - 120.0).abs() < 1e-2);
+        assert_eq!(b.joints[1].end_site, Some([0.0, -10.0, 0.0]));
+        // Frame 0: Leg rotated 90 deg about Z: its end (0,-10,0) goes to (10,0,0) relative to the leg.
+        let (g, pos) = b.world(0);
+        assert_eq!(pos[0], [1.0, 2.0, 3.0]);
+        let end = add(pos[1], g[1].rotate([0.0, -10.0, 0.0]));
+        assert!((end[0] - 11.0).abs() < 1e-9 && (end[1] - (-8.0)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn crlf_mixed_and_tabs() {
+        let crlf = SMALL.replacen('\n', "\r\n", 5);
+        assert_eq!(Bvh::parse(&crlf, p()).unwrap(), Bvh::parse(SMALL, p()).unwrap());
+        let all = SMALL.replace('\n', "\r\n");
+        assert_eq!(Bvh::parse(&all, p()).unwrap(), Bvh::parse(SMALL, p()).unwrap());
+    }
+
+    #[test]
+    fn write_round_trip() {
+        let b = Bvh::parse(SMALL, p()).unwrap();
+        assert_eq!(Bvh::parse(&write(&b), p()).unwrap(), b);
+    }
+
+    fn err_line(text: &str) -> (usize, String) {
+        match Bvh::parse(text, p()) {
+            Err(BvhError::Syntax { line, message, path }) => {
+                assert_eq!(path, p());
+                (line, message)
+            }
+            other => panic!("expected a syntax error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn malformed_inputs_name_the_line() {
+        let lines: Vec<&str> = SMALL.lines().collect();
+        // Truncated: drop the last motion line.
+        let truncated = lines[..lines.len() - 1].join("\n");
+        let (l, m) = err_line(&truncated);
+        assert!(m.contains("truncated"), "{m}");
+        assert_eq!(l, lines.len() - 1);
+        // Wrong channel count on a motion line.
+        let short = SMALL.replace("1 2 3 0 0 0 0 90 0", "1 2 3 0 0 0 0 90");
+        let (l, m) = err_line(&short);
+        assert_eq!(l, lines.len());
+        assert!(m.contains("8 values"), "{m}");
+        // Bad number.
+        let bad = SMALL.replace("0 -10 0\n\t\tCHANNELS", "0 -1x0 0\n\t\tCHANNELS");
+        let (l, m) = err_line(&bad);
+        assert_eq!(l, 8);
+        assert!(m.contains("bad number"), "{m}");
+        // Missing MOTION.
+        let (_, m) = err_line(&SMALL[..SMALL.find("MOTION").unwrap()]);
+        assert!(m.contains("MOTION"), "{m}");
+        // CHANNELS count disagrees with the names.
+        let (l, _) = err_line(&SMALL.replace("CHANNELS 3 Zrotation", "CHANNELS 4 Zrotation"));
+        assert_eq!(l, 9);
+    }
+
+    #[test]
+    fn not_gzip_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("broken.bvh.gz");
+        std::fs::write(&path, SMALL).unwrap();
+        match Bvh::read(&path) {
+            Err(e @ BvhError::Gzip { .. }) => assert!(e.to_string().contains("broken.bvh.gz")),
+            other => panic!("expected gzip error, got {other:?}"),
+        }
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        std::io::Write::write_all(&mut gz, SMALL.as_bytes()).unwrap();
+        let mut bytes = gz.finish().unwrap();
+        let good = dir.path().join("good.bvh.gz");
+        std::fs::write(&good, &bytes).unwrap();
+        assert_eq!(Bvh::read(&good).unwrap(), Bvh::parse(SMALL, p()).unwrap());
+        bytes.truncate(bytes.len() / 2);
+        std::fs::write(&good, &bytes).unwrap();
+        assert!(matches!(Bvh::read(&good), Err(BvhError::Gzip { .. })));
+    }
+}

@@ -1,1 +1,383 @@
-//! (in progress)
+//! Rig profiles: how a source skeleton's joints map onto the canonical skeleton.
+//!
+//! One TOML format serves the built-in profiles (under `profiles/` in this crate) and user mappings
+//! (`--mapping FILE`):
+//!
+//! ```toml
+//! name = "my-rig"
+//! units_to_m = 0.01          # optional; inferred from the skeleton's height when absent
+//! up = "y"                   # the source world's up axis, "y" (default) or "z"
+//! [joints]                   # canonical joint name -> source joint name (pelvis and any of the 21)
+//! pelvis = "Hips"
+//! left_knee = "LeftLeg"
+//! [frames]                   # optional rest frames: source local axis -> canonical world axis in the
+//! LeftLeg = "x:-y z:-x"      # T-pose, for rigs whose zero pose is far from a T-pose (see canonicalize)
+//! ```
+//!
+//! Each canonical joint maps to the source joint whose rotation swings the same body segment; source
+//! joints between two mapped joints (twist bones, extra spine segments) fold into the mapped joint
+//! below them, and joints below the last mapped one (fingers, toe ends) are ignored.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::bvh::Bvh;
+use crate::rotation::{Axis, Mat3};
+use crate::skeleton::{joint_index, JOINT_NAMES, NUM_SKELETON_JOINTS};
+
+/// Why a rig mapping could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum RigError {
+    /// A mapping file could not be read.
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    /// A mapping file is not valid TOML of the expected shape.
+    #[error("{path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    /// A mapping names something that does not exist.
+    #[error("rig `{rig}`: {message}")]
+    Invalid { rig: String, message: String },
+    /// No profile was named and none matched.
+    #[error("no rig profile matches this skeleton and the name heuristic found no {missing}; give --rig NAME or --mapping FILE (joints: {joints})")]
+    Undetected { missing: String, joints: String },
+}
+
+/// A signed axis, e.g. `-y`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SignedAxis {
+    /// The axis.
+    pub axis: Axis,
+    /// +1 or -1.
+    pub sign: f64,
+}
+
+impl SignedAxis {
+    fn parse(s: &str) -> Option<SignedAxis> {
+        let (sign, rest) = match s.as_bytes().first()? {
+            b'-' => (-1.0, &s[1..]),
+            b'+' => (1.0, &s[1..]),
+            _ => (1.0, s),
+        };
+        let mut c = rest.chars();
+        let axis = Axis::parse(c.next()?)?;
+        c.next().is_none().then_some(SignedAxis { axis, sign })
+    }
+    /// The signed unit vector.
+    pub fn vector(self) -> [f64; 3] {
+        crate::rotation::scale(self.axis.unit(), self.sign)
+    }
+}
+
+/// A rig profile: the mapping of canonical joints to source joints, with units and rest frames.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RigProfile {
+    /// Profile name (`cmu-mb31`, ...), or `heuristic` / a user name.
+    pub name: String,
+    /// Meters per source unit, if known.
+    pub units_to_m: Option<f64>,
+    /// The source world's up axis (Y or Z).
+    pub up: Axis,
+    /// Source joint name for each canonical skeleton joint (index 0 = pelvis); `None` = missing.
+    pub joints: [Option<String>; NUM_SKELETON_JOINTS],
+    /// Rest frames given by the profile: source joint name -> rotation taking source local axes to
+    /// canonical world axes in the T-pose.
+    pub frames: BTreeMap<String, Mat3>,
+    /// Root joint name this profile requires, to tell apart rigs that share joint names.
+    pub root: Option<String>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ProfileFile {
+    name: String,
+    units_to_m: Option<f64>,
+    up: Option<String>,
+    root: Option<String>,
+    joints: BTreeMap<String, String>,
+    #[serde(default)]
+    frames: BTreeMap<String, String>,
+}
+
+/// The built-in profiles, one per rig in `../shared/data`, under the names its `MANIFEST.tsv` uses.
+const BUILTIN: &[&str] = &[
+    include_str!("profiles/cmu-mb31.toml"),
+    include_str!("profiles/cmu-max31.toml"),
+    include_str!("profiles/cmu-daz43.toml"),
+    include_str!("profiles/cmu-cc-hiproot.toml"),
+    include_str!("profiles/cmu-cc-boneroot.toml"),
+    include_str!("profiles/bandai22.toml"),
+    include_str!("profiles/lafan1.toml"),
+    include_str!("profiles/wbwam-synth.toml"),
+];
+
+impl RigProfile {
+    /// Parse a profile from TOML text; `origin` names it in errors.
+    pub fn from_toml(text: &str, origin: &Path) -> Result<RigProfile, RigError> {
+        let f: ProfileFile =
+            toml::from_str(text).map_err(|e| RigError::Parse { path: origin.to_owned(), message: e.to_string() })?;
+        let invalid = |message: String| RigError::Invalid { rig: f.name.clone(), message };
+        let up = match f.up.as_deref().unwrap_or("y") {
+            "y" | "Y" => Axis::Y,
+            "z" | "Z" => Axis::Z,
+            other => return Err(invalid(format!("up must be \"y\" or \"z\", not {other:?}"))),
+        };
+        if let Some(u) = f.units_to_m {
+            if !(u > 0.0 && u.is_finite()) {
+                return Err(invalid(format!("units_to_m must be a positive number, not {u}")));
+            }
+        }
+        let mut joints: [Option<String>; NUM_SKELETON_JOINTS] = Default::default();
+        for (canon, source) in &f.joints {
+            let j = joint_index(canon)
+                .ok_or_else(|| invalid(format!("unknown canonical joint `{canon}` (expected one of {})", JOINT_NAMES.join(", "))))?;
+            joints[j] = Some(source.clone());
+        }
+        if joints[0].is_none() {
+            return Err(invalid("the mapping must name the pelvis".into()));
+        }
+        let mut frames = BTreeMap::new();
+        for (joint, spec) in &f.frames {
+            frames.insert(joint.clone(), parse_frame(spec).ok_or_else(|| invalid(format!("bad frame spec {spec:?} for {joint}: expected two `local:canonical` pairs like \"x:-y z:-x\" that form a rotation")))?);
+        }
+        Ok(RigProfile { name: f.name, units_to_m: f.units_to_m, up, joints, frames, root: f.root })
+    }
+
+    /// Read a user mapping file.
+    pub fn from_file(path: &Path) -> Result<RigProfile, RigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| RigError::Io { path: path.to_owned(), source })?;
+        RigProfile::from_toml(&text, path)
+    }
+
+    /// All built-in profiles.
+    pub fn builtin() -> Vec<RigProfile> {
+        BUILTIN
+            .iter()
+            .map(|t| RigProfile::from_toml(t, Path::new("<built-in>")).expect("built-in profiles are valid (tested)"))
+            .collect()
+    }
+
+    /// A built-in profile by name.
+    pub fn by_name(name: &str) -> Option<RigProfile> {
+        RigProfile::builtin().into_iter().find(|p| p.name == name)
+    }
+
+    /// Whether every joint this profile names exists in `bvh` (and its root matches, if required).
+    pub fn matches(&self, bvh: &Bvh) -> bool {
+        let root_ok = self.root.as_ref().is_none_or(|r| bvh.joints.first().is_some_and(|j| &j.name == r));
+        root_ok && self.joints.iter().flatten().all(|n| bvh.joint(n).is_some())
+    }
+
+    /// Check that every named joint exists in `bvh`.
+    pub fn validate(&self, bvh: &Bvh) -> Result<(), RigError> {
+        for (c, n) in self.joints.iter().enumerate() {
+            if let Some(n) = n {
+                if bvh.joint(n).is_none() {
+                    return Err(RigError::Invalid {
+                        rig: self.name.clone(),
+                        message: format!("maps {} to `{n}`, which this file does not have", JOINT_NAMES[c]),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Pick a profile for `bvh`: the built-in profile whose joints are all present (the one naming the
+/// most joints wins), else the name-alias heuristic.
+pub fn detect(bvh: &Bvh) -> Result<RigProfile, RigError> {
+    let best = RigProfile::builtin()
+        .into_iter()
+        .filter(|p| p.matches(bvh))
+        .max_by_key(|p| (p.root.is_some(), p.joints.iter().flatten().count()));
+    match best {
+        Some(p) => Ok(p),
+        None => heuristic(bvh),
+    }
+}
+
+fn parse_frame(spec: &str) -> Option<Mat3> {
+    let mut cols: [Option<[f64; 3]>; 3] = [None; 3];
+    for pair in spec.split_whitespace() {
+        let (l, c) = pair.split_once(':')?;
+        let local = SignedAxis::parse(l)?;
+        let canon = SignedAxis::parse(c)?;
+        // Column `local.axis` of the matrix is where that local axis goes.
+        cols[local.axis.index()] = Some(crate::rotation::scale(canon.vector(), local.sign));
+    }
+    let given: Vec<usize> = (0..3).filter(|&i| cols[i].is_some()).collect();
+    if given.len() != 2 {
+        return None;
+    }
+    let missing = 3 - given[0] - given[1];
+    let (a, b) = (cols[(missing + 1) % 3]?, cols[(missing + 2) % 3]?);
+    cols[missing] = Some(crate::rotation::cross(a, b));
+    let c = [cols[0]?, cols[1]?, cols[2]?];
+    let m = [[c[0][0], c[1][0], c[2][0]], [c[0][1], c[1][1], c[2][1]], [c[0][2], c[1][2], c[2][2]]];
+    let det = crate::rotation::dot(c[0], crate::rotation::cross(c[1], c[2]));
+    (det - 1.0).abs().lt(&1e-9).then_some(m)
+}
+
+/// Side of a joint name after its prefix is stripped: `Some(true)` left, `Some(false)` right.
+fn side_and_stem(name: &str) -> (Option<bool>, String) {
+    let mut n = name.to_string();
+    for p in ["mixamorig:", "mixamorig_", "Bip01 ", "Bip001 ", "CC_Base_", "DEF-", "ORG-", "b_", "J_Bip_"] {
+        if let Some(rest) = n.strip_prefix(p) {
+            n = rest.to_string();
+        }
+    }
+    let lower = n.to_ascii_lowercase();
+    let tokens_l = ["left", "l_", "l.", "l "];
+    let tokens_r = ["right", "r_", "r.", "r "];
+    let suffix_l = ["_l", ".l", " l", "left", "-l"];
+    let suffix_r = ["_r", ".r", " r", "right", "-r"];
+    let strip = |s: &str, t: &str| -> String { s.replacen(t, "", 1) };
+    for t in tokens_l {
+        if lower.starts_with(t) {
+            return (Some(true), strip(&lower, t));
+        }
+    }
+    for t in tokens_r {
+        if lower.starts_with(t) {
+            return (Some(false), strip(&lower, t));
+        }
+    }
+    for t in suffix_l {
+        if lower.ends_with(t) {
+            return (Some(true), lower[..lower.len() - t.len()].to_string());
+        }
+    }
+    for t in suffix_r {
+        if lower.ends_with(t) {
+            return (Some(false), lower[..lower.len() - t.len()].to_string());
+        }
+    }
+    // CamelCase single-letter side: `LHand`, `RThigh`, or lowercase `lshldr`.
+    let b = n.as_bytes();
+    if b.len() > 2 && (b[0] == b'L' || b[0] == b'R' || b[0] == b'l' || b[0] == b'r') && b[1].is_ascii_uppercase() {
+        return (Some(b[0].eq_ignore_ascii_case(&b'L')), lower[1..].to_string());
+    }
+    (None, lower)
+}
+
+/// The name-alias heuristic for rigs without a profile: strip known prefixes, find the side from
+/// L/R, Left/Right, l/r, _L/_R, .l/.r, and match body-part words; the spine chain between the pelvis
+/// and the neck is split into spine1-3 by position along the chain.
+pub fn heuristic(bvh: &Bvh) -> Result<RigProfile, RigError> {
+    // (canonical suffix, words in priority order)
+    let limb: &[(&str, &[&str])] = &[
+        ("hip", &["upleg", "upperleg", "thigh", "hip"]),
+        ("knee", &["leg", "lowerleg", "calf", "shin", "knee"]),
+        ("ankle", &["foot", "ankle"]),
+        ("foot", &["toebase", "toe", "toes", "ball"]),
+        ("collar", &["collar", "clavicle", "shoulder"]),
+        ("shoulder", &["arm", "upperarm", "shldr", "shoulder"]),
+        ("elbow", &["forearm", "lowerarm", "elbow"]),
+        ("wrist", &["hand", "wrist"]),
+    ];
+    let mut joints: [Option<String>; NUM_SKELETON_JOINTS] = Default::default();
+    let parsed: Vec<(Option<bool>, String)> = bvh.joints.iter().map(|j| side_and_stem(&j.name)).collect();
+    let stem_clean = |s: &str| s.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>();
+    for (suffix, words) in limb {
+        for left in [true, false] {
+            let canon = format!("{}_{suffix}", if left { "left" } else { "right" });
+            let Some(ci) = joint_index(&canon) else { continue };
+            'words: for w in *words {
+                for (k, (side, stem)) in parsed.iter().enumerate() {
+                    let taken = joints.iter().flatten().any(|n| *n == bvh.joints[k].name);
+                    if *side == Some(left) && stem_clean(stem) == *w && !taken {
+                        joints[ci] = Some(bvh.joints[k].name.clone());
+                        break 'words;
+                    }
+                }
+            }
+        }
+    }
+    let find = |words: &[&str]| -> Option<usize> {
+        words.iter().find_map(|w| parsed.iter().position(|(side, stem)| side.is_none() && stem_clean(stem) == *w))
+    };
+    let pelvis = find(&["hips", "pelvis", "hip"]).or(Some(0));
+    joints[0] = pelvis.map(|p| bvh.joints[p].name.clone());
+    joints[15] = find(&["head"]).map(|h| bvh.joints[h].name.clone());
+    let neck = find(&["neck", "neck1"]);
+    joints[12] = neck.map(|n| bvh.joints[n].name.clone());
+    // Spine: the chain of ancestors of the neck strictly below it and above the pelvis.
+    if let (Some(p), Some(n)) = (pelvis, neck) {
+        let mut chain = Vec::new();
+        let mut k = bvh.joints[n].parent;
+        while let Some(j) = k {
+            if j == p {
+                break;
+            }
+            chain.push(j);
+            k = bvh.joints[j].parent;
+        }
+        chain.reverse();
+        if !chain.is_empty() {
+            let pick = |f: f64| chain[((chain.len() - 1) as f64 * f).round() as usize];
+            let picks = [pick(0.0), pick(0.5), pick(1.0)];
+            for (slot, &j) in [3usize, 6, 9].iter().zip(picks.iter()) {
+                if !joints.iter().flatten().any(|n| *n == bvh.joints[j].name) {
+                    joints[*slot] = Some(bvh.joints[j].name.clone());
+                }
+            }
+        }
+    }
+    let essential = [1usize, 2, 4, 5, 16, 17, 18, 19];
+    let missing: Vec<&str> = essential.iter().filter(|&&j| joints[j].is_none()).map(|&j| JOINT_NAMES[j]).collect();
+    if !missing.is_empty() {
+        return Err(RigError::Undetected {
+            missing: missing.join(", "),
+            joints: bvh.joints.iter().map(|j| j.name.as_str()).collect::<Vec<_>>().join(" "),
+        });
+    }
+    Ok(RigProfile { name: "heuristic".into(), units_to_m: None, up: Axis::Y, joints, frames: BTreeMap::new(), root: None })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtin_profiles_parse_and_have_unique_names() {
+        let all = RigProfile::builtin();
+        assert_eq!(all.len(), BUILTIN.len());
+        let mut names: Vec<_> = all.iter().map(|p| p.name.clone()).collect();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), all.len());
+        for p in &all {
+            assert!(p.joints[0].is_some(), "{} has a pelvis", p.name);
+        }
+    }
+
+    #[test]
+    fn frame_spec_builds_a_rotation() {
+        let m = parse_frame("x:-y z:-x").unwrap();
+        // Local X goes to canonical -Y, local Z to -X, so local Y goes to Z (right-handed).
+        assert_eq!([m[0][0], m[1][0], m[2][0]], [0.0, -1.0, 0.0]);
+        assert_eq!([m[0][2], m[1][2], m[2][2]], [-1.0, 0.0, 0.0]);
+        assert_eq!([m[0][1], m[1][1], m[2][1]], [0.0, 0.0, 1.0]);
+        assert!(parse_frame("x:y y:y").is_none());
+        assert!(parse_frame("x:y").is_none());
+    }
+
+    #[test]
+    fn side_spellings() {
+        for (name, side, stem) in [
+            ("mixamorig:LeftForeArm", Some(true), "forearm"),
+            ("RightUpLeg", Some(false), "upleg"),
+            ("Hand_L", Some(true), "hand"),
+            ("thigh.r", Some(false), "thigh"),
+            ("l_shin", Some(true), "shin"),
+            ("LThigh", Some(true), "thigh"),
+            ("Hips", None, "hips"),
+        ] {
+            let (s, st) = side_and_stem(name);
+            assert_eq!(s, side, "{name}");
+            assert_eq!(st.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>(), stem, "{name}");
+        }
+    }
+}
