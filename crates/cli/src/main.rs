@@ -1,1 +1,478 @@
-fn main() {}
+//! `wbwam`: the WholeBodyWAM command-line tool. It parses arguments and calls the libraries.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use wbwam_corpus::build::{build, ShardSpec};
+use wbwam_corpus::config::{CaptureRule, CorpusConfig, Filters, Format, SourceConfig, TextSource};
+use wbwam_corpus::report::StatsTable;
+use wbwam_corpus::store::{merge_corpora, Corpus};
+use wbwam_motion::bvh::Bvh;
+use wbwam_motion::canonicalize::{canonicalize_bvh, mapping_table, Canonicalizer};
+use wbwam_motion::rig::{detect, RigProfile};
+use wbwam_motion::rotation::Quat;
+use wbwam_motion::source::{BvhSource, MotionSource, SmplSource};
+use wbwam_viz::{canonical_track, render_filmstrip, save_png, FilmstripOptions, Track, View};
+
+#[derive(Parser)]
+#[command(name = "wbwam", version, about = "WholeBodyWAM: a humanoid world-action model, in Rust.\n\nMotion of any source (BVH of any rig, SMPL-family npz) becomes the unified 63-D motion space\n(21 SMPL-X body joints as local axis-angle, root motion beside it), built into a versioned corpus.")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The main job on built-in data: generate the synthetic source, build a corpus, print its stats and a preview picture.
+    Demo {
+        /// Output folder.
+        #[arg(long, default_value = "wbwam-demo")]
+        out: PathBuf,
+        /// Clips per motion kind (walk, reach, squat, wave).
+        #[arg(long, default_value_t = 8)]
+        clips: usize,
+        /// Seed of the procedural source.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// One motion file: convert to the 63-D space, preview, list rigs.
+    #[command(subcommand)]
+    Motion(MotionCmd),
+    /// Build, merge and look at corpora.
+    #[command(subcommand)]
+    Corpus(CorpusCmd),
+    /// Write the built-in procedural (synthetic) motion source as BVH files.
+    Synthetic {
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Clips per kind.
+        #[arg(long, default_value_t = 8)]
+        clips: usize,
+        /// Seconds per clip.
+        #[arg(long, default_value_t = 6.0)]
+        seconds: f64,
+        /// Frame rate of the written BVH.
+        #[arg(long, default_value_t = 30.0)]
+        fps: f64,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Benchmarks: canonicalization against the parse floor, and the window sampler.
+    Bench {
+        /// Motion data folder (default: ../shared/data, else the synthetic source).
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Corpus for the sampler benchmark (default: built from the synthetic source in a temp folder).
+        #[arg(long)]
+        corpus: Option<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Args, Clone)]
+struct RigArgs {
+    /// Built-in rig profile (see `wbwam motion rigs`); auto-detected when neither this nor --mapping is given.
+    #[arg(long, conflicts_with = "mapping")]
+    rig: Option<String>,
+    /// A TOML mapping file (format: see the README).
+    #[arg(long)]
+    mapping: Option<PathBuf>,
+}
+
+impl RigArgs {
+    fn profile(&self) -> Result<Option<RigProfile>> {
+        match (&self.rig, &self.mapping) {
+            (Some(r), _) => Ok(Some(RigProfile::by_name(r).with_context(|| format!("unknown rig `{r}`; `wbwam motion rigs` lists them"))?)),
+            (None, Some(m)) => Ok(Some(RigProfile::from_file(m)?)),
+            _ => Ok(None),
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum MotionCmd {
+    /// Convert a BVH (.bvh, .bvh.gz) or SMPL-family .npz into the 63-D space, written as .npz.
+    Convert {
+        /// Input file.
+        input: PathBuf,
+        #[command(flatten)]
+        rig: RigArgs,
+        /// Output frame rate.
+        #[arg(long, default_value_t = 30.0)]
+        fps: f64,
+        /// Output .npz (poses, root_orient, trans, fps, joint_names, parents, rest_offsets, source_rig).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Render a filmstrip PNG: the source skeleton beside the canonical one.
+    Preview {
+        /// Input BVH.
+        input: PathBuf,
+        #[command(flatten)]
+        rig: RigArgs,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Frames shown.
+        #[arg(long, default_value_t = 8)]
+        columns: usize,
+    },
+    /// List the built-in rig profiles.
+    Rigs,
+}
+
+#[derive(Subcommand)]
+enum CorpusCmd {
+    /// Build a corpus from a TOML config (uses all cores; a corrupt file is reported, not fatal).
+    Build {
+        /// Config file (see configs/shared-data.toml).
+        #[arg(long)]
+        config: PathBuf,
+        /// Output folder (written atomically).
+        #[arg(long)]
+        out: PathBuf,
+        /// Build only part I of N (0-based), for cluster schedulers; join parts with `corpus merge`.
+        #[arg(long, value_parser = parse_shard)]
+        shard: Option<ShardSpec>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Merge parts built with --shard into one corpus equal to a single-process build.
+    Merge {
+        /// Part folders.
+        #[arg(required = true)]
+        parts: Vec<PathBuf>,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// The stats table: per source sequences, frames, hours and rejections by reason.
+    Stats {
+        /// Corpus folder.
+        dir: PathBuf,
+        /// Print JSON (with every rejection) instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Format, shards, split, subsets and the first sequences of a corpus.
+    Inspect {
+        /// Corpus folder.
+        dir: PathBuf,
+        /// Also write a filmstrip of a few sequences to this PNG.
+        #[arg(long)]
+        preview: Option<PathBuf>,
+    },
+}
+
+fn parse_shard(s: &str) -> std::result::Result<ShardSpec, String> {
+    let (i, n) = s.split_once('/').ok_or("expected I/N, e.g. 0/4")?;
+    let index = i.parse().map_err(|_| format!("bad part index `{i}`"))?;
+    let count = n.parse().map_err(|_| format!("bad part count `{n}`"))?;
+    if count == 0 || index >= count {
+        return Err(format!("need 0 <= I < N, got {index}/{count}"));
+    }
+    Ok(ShardSpec { index, count })
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Demo { out, clips, seed } => demo(&out, clips, seed),
+        Command::Motion(MotionCmd::Convert { input, rig, fps, out }) => convert(&input, &rig, fps, &out),
+        Command::Motion(MotionCmd::Preview { input, rig, out, columns }) => preview(&input, &rig, &out, columns),
+        Command::Motion(MotionCmd::Rigs) => {
+            for p in RigProfile::builtin() {
+                let units = p.units_to_m.map_or("inferred".to_string(), |u| format!("{u} m/unit"));
+                let mapped = p.joints.iter().flatten().count();
+                println!("{:<18} {:>2}/22 joints mapped, {units}, {} rest-frame entries", p.name, mapped, p.frames.len());
+            }
+            Ok(())
+        }
+        Command::Corpus(CorpusCmd::Build { config, out, shard, threads }) => {
+            if let Some(t) = threads {
+                rayon::ThreadPoolBuilder::new().num_threads(t).build_global()?;
+            }
+            let cfg = CorpusConfig::from_file(&config)?;
+            build_corpus(&cfg, &config, &out, shard)
+        }
+        Command::Corpus(CorpusCmd::Merge { parts, out }) => {
+            let s = merge_corpora(&parts, &out)?;
+            println!("merged {} parts: {} sequences, {} frames, {:.3} h -> {}", parts.len(), s.sequences, s.frames, s.hours, out.display());
+            Ok(())
+        }
+        Command::Corpus(CorpusCmd::Stats { dir, json }) => {
+            let c = Corpus::open(&dir)?;
+            let t = StatsTable::of(&c);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&t)?);
+            } else {
+                print!("{}", t.render());
+            }
+            Ok(())
+        }
+        Command::Corpus(CorpusCmd::Inspect { dir, preview }) => inspect(&dir, preview.as_deref()),
+        Command::Synthetic { out, clips, seconds, fps, seed } => {
+            let files = wbwam_motion::synthetic::write_dataset(&out, seed, clips, seconds, fps)?;
+            println!("wrote {} synthetic BVH clips (rig wbwam-synth) and texts.tsv to {}", files.len(), out.display());
+            Ok(())
+        }
+        Command::Bench { data, corpus, json } => bench(data, corpus, json),
+    }
+}
+
+fn progress_bar(what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} files ({per_sec}, eta {eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_message(what.to_string());
+    bar
+}
+
+fn build_corpus(cfg: &CorpusConfig, config_path: &Path, out: &Path, shard: Option<ShardSpec>) -> Result<()> {
+    let bar = progress_bar("canonicalizing");
+    let summary = build(cfg, config_path, out, shard, &|done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })
+    .with_context(|| format!("building {}", out.display()))?;
+    bar.finish_and_clear();
+    println!(
+        "corpus {}: {} sequences, {} frames, {:.3} h ({} held out)",
+        out.display(),
+        summary.sequences,
+        summary.frames,
+        summary.hours,
+        summary.heldout.sequences
+    );
+    let c = Corpus::open(out)?;
+    print!("{}", StatsTable::of(&c).render());
+    Ok(())
+}
+
+fn demo(out: &Path, clips: usize, seed: u64) -> Result<()> {
+    let bvh_dir = out.join("synthetic-bvh");
+    let files = wbwam_motion::synthetic::write_dataset(&bvh_dir, seed, clips, 6.0, 60.0)?;
+    println!("synthetic source: {} procedural BVH clips (walk, reach, squat, wave; rig wbwam-synth, 60 fps) in {}", files.len(), bvh_dir.display());
+    let cfg = CorpusConfig {
+        root: Some(bvh_dir.clone()),
+        filters: Filters::default(),
+        sources: vec![SourceConfig {
+            name: "synthetic".into(),
+            paths: vec![bvh_dir.join("*.bvh").to_string_lossy().into_owned()],
+            format: Format::Bvh,
+            rig: Some(wbwam_motion::synthetic::SYNTH_RIG.into()),
+            mapping: None,
+            fps: None,
+            text: TextSource::Tsv,
+            text_path: Some(bvh_dir.join("texts.tsv")),
+            capture: CaptureRule::File,
+            weight: 1.0,
+        }],
+    };
+    let corpus_dir = out.join("corpus");
+    build_corpus(&cfg, Path::new("<built-in synthetic>"), &corpus_dir, None)?;
+    let png = out.join("preview.png");
+    write_corpus_preview(&Corpus::open(&corpus_dir)?, &png, "synthetic corpus (procedural, not capture), 30 fps")?;
+    println!("preview picture: {}", png.display());
+    Ok(())
+}
+
+fn load_any(input: &Path, rig: &RigArgs, fps: f64) -> Result<wbwam_motion::source::Loaded> {
+    let name = input.to_string_lossy().to_ascii_lowercase();
+    let loaded = if name.ends_with(".npz") {
+        SmplSource::default().load(input, fps)?
+    } else {
+        BvhSource { profile: rig.profile()?, fps_override: None }.load(input, fps)?
+    };
+    Ok(loaded)
+}
+
+fn convert(input: &Path, rig: &RigArgs, fps: f64, out: &Path) -> Result<()> {
+    let loaded = load_any(input, rig, fps).with_context(|| format!("converting {}", input.display()))?;
+    wbwam_motion::npz::write_canonical_npz(out, &loaded.motion, &loaded.rig)?;
+    println!(
+        "{} -> {}: rig {}, {} frames at {} fps ({:.2} s)",
+        input.display(),
+        out.display(),
+        loaded.rig,
+        loaded.motion.frames(),
+        loaded.motion.fps,
+        loaded.motion.seconds()
+    );
+    for n in &loaded.notes {
+        println!("  {n}");
+    }
+    Ok(())
+}
+
+fn preview(input: &Path, rig: &RigArgs, out: &Path, columns: usize) -> Result<()> {
+    let bvh = Bvh::read(input)?;
+    let profile = match rig.profile()? {
+        Some(p) => p,
+        None => detect(&bvh)?,
+    };
+    let conv = Canonicalizer::new(&bvh, profile.clone())?;
+    let c = canonicalize_bvh(&bvh, profile, 30.0)?;
+    let start = c.dropped.len();
+    // Source skeleton at the canonical frames' times (the canonical motion starts after dropped frames).
+    let world = if conv.profile.up == wbwam_motion::Axis::Z {
+        Quat::from_axis_angle([-std::f64::consts::FRAC_PI_2, 0.0, 0.0])
+    } else {
+        Quat::IDENTITY
+    };
+    let step = bvh.fps() / c.motion.fps;
+    let frames: Vec<Vec<[f64; 3]>> = (0..c.motion.frames())
+        .map(|k| {
+            let t = ((start as f64 + k as f64 * step).round() as usize).min(bvh.frames().saturating_sub(1));
+            bvh.world(t).1.into_iter().map(|p| world.rotate(p)).collect()
+        })
+        .collect();
+    let parents: Vec<i32> = bvh.joints.iter().map(|j| j.parent.map_or(-1, |p| p as i32)).collect();
+    let mut source = Track::new(format!("source ({})", c.rig), parents, frames, [90, 90, 90]);
+    let mut mapped = vec![false; bvh.joints.len()];
+    for s in conv.mapping().iter().flatten() {
+        mapped[*s] = true;
+    }
+    source.highlight = mapped;
+    let canonical = canonical_track("canonical", &c.motion, [30, 90, 200]);
+    let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let opts = FilmstripOptions {
+        columns,
+        view: View::Both,
+        caption: format!("{name}: source skeleton (mapped joints marked) above, canonical below; {} leading frames dropped", start),
+        ..FilmstripOptions::default()
+    };
+    save_png(&render_filmstrip(&[source, canonical], &opts)?, out)?;
+    println!("{} -> {} (rig {})", input.display(), out.display(), c.rig);
+    for (canon, src) in mapping_table(&conv, &bvh) {
+        println!("  {canon:<15} <- {src}");
+    }
+    Ok(())
+}
+
+fn write_corpus_preview(c: &Corpus, png: &Path, caption: &str) -> Result<()> {
+    let mut tracks = Vec::new();
+    let n = c.sequences().len();
+    for i in (0..n).step_by((n / 4).max(1)).take(4) {
+        let e = &c.sequences()[i];
+        let r = c.record(i);
+        let title = format!("{} {}", e.id, e.texts.first().map(String::as_str).unwrap_or(""));
+        tracks.push(canonical_track(&title, &r.motion, [30, 90, 200]));
+    }
+    if tracks.is_empty() {
+        bail!("the corpus has no sequences to preview");
+    }
+    let opts = FilmstripOptions { view: View::Both, caption: caption.to_string(), ..FilmstripOptions::default() };
+    save_png(&render_filmstrip(&tracks, &opts)?, png)?;
+    Ok(())
+}
+
+fn inspect(dir: &Path, preview: Option<&Path>) -> Result<()> {
+    let c = Corpus::open(dir)?;
+    let info = c.info();
+    println!("corpus {} (format {}, {} fps, {}-D)", dir.display(), info.format_version, info.fps, info.pose_dim);
+    println!("  {} sequences, {} frames, {:.3} h in {} shards", info.sequences, info.frames, info.hours, info.shards.len());
+    let train = c.split_indices(wbwam_corpus::split::Split::Train).len();
+    println!("  split: {train} train, {} held out (by capture hash)", info.sequences - train);
+    for p in [25, 50, 100] {
+        let idx = c.subset(p);
+        let hours: f64 = idx.iter().map(|&i| c.sequences()[i].seconds / 3600.0).sum();
+        println!("  subset {p:>3}%: {} sequences, {hours:.3} h", idx.len());
+    }
+    println!("  first sequences:");
+    for e in c.sequences().iter().take(5) {
+        println!("    {:<40} {:>6} frames  {:?}  {}", e.id, e.frames, e.split, e.texts.first().map(String::as_str).unwrap_or("-"));
+    }
+    if let Some(png) = preview {
+        write_corpus_preview(&c, png, &format!("{}", dir.display()))?;
+        println!("preview picture: {}", png.display());
+    }
+    Ok(())
+}
+
+fn bench(data: Option<PathBuf>, corpus: Option<PathBuf>, json: bool) -> Result<()> {
+    rayon::ThreadPoolBuilder::new().num_threads(1).build_global().ok();
+    let tmp = std::env::temp_dir().join(format!("wbwam-bench-{}", std::process::id()));
+    let data = data.or_else(|| {
+        let d = PathBuf::from("../shared/data");
+        d.join("MANIFEST.tsv").is_file().then_some(d)
+    });
+    let files: Vec<PathBuf> = match &data {
+        Some(d) => {
+            let cfg = CorpusConfig::from_toml(
+                &std::fs::read_to_string("configs/shared-data.toml").context("configs/shared-data.toml (run from the repo root or pass --data)")?,
+                Path::new("configs/shared-data.toml"),
+                Path::new("configs"),
+            )?;
+            let mut cfg = cfg;
+            for s in &mut cfg.sources {
+                s.paths = s.paths.iter().map(|p| p.replace("../../shared/data", &d.to_string_lossy())).collect();
+            }
+            wbwam_corpus::build::list_files(&cfg)?.into_iter().map(|(_, f)| f).collect()
+        }
+        None => wbwam_motion::synthetic::write_dataset(&tmp.join("bvh"), 0, 8, 6.0, 120.0)?,
+    };
+    let cb = wbwam_corpus::bench::canonicalization(&files);
+    let corpus_dir = match corpus {
+        Some(c) => c,
+        None => {
+            let bvh = wbwam_motion::synthetic::write_dataset(&tmp.join("synth"), 0, 16, 10.0, 30.0)?;
+            let cfg = CorpusConfig {
+                root: None,
+                filters: Filters::default(),
+                sources: vec![SourceConfig {
+                    name: "synthetic".into(),
+                    paths: bvh.iter().map(|p| p.to_string_lossy().into_owned()).collect(),
+                    format: Format::Bvh,
+                    rig: Some(wbwam_motion::synthetic::SYNTH_RIG.into()),
+                    mapping: None,
+                    fps: None,
+                    text: TextSource::None,
+                    text_path: None,
+                    capture: CaptureRule::File,
+                    weight: 1.0,
+                }],
+            };
+            let dir = tmp.join("corpus");
+            build(&cfg, Path::new("<bench>"), &dir, None, &|_, _| {})?;
+            dir
+        }
+    };
+    let sb = wbwam_corpus::bench::sampler(&Corpus::open(&corpus_dir)?, 256)?;
+    let _ = std::fs::remove_dir_all(&tmp);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"canonicalization": cb, "sampler": sb}))?);
+        return Ok(());
+    }
+    println!("canonicalization, one core, {} files, {} source frames ({}):", cb.files, cb.frames, data.map_or("synthetic".into(), |d| d.display().to_string()));
+    println!("  inflate + parse (floor):        {:>12.0} frames/s", cb.floor_fps);
+    println!("  end to end (+ canonicalize):    {:>12.0} frames/s   ({:.2}x the floor's time; target <= 1.5x)", cb.end_to_end_fps, cb.ratio);
+    println!("  parsed channel values -> 63-D, per rig:");
+    for (rig, n, fps) in &cb.per_rig {
+        println!("    {rig:<18} {n:>8} frames {fps:>12.0} frames/s");
+    }
+    println!("window sampler (48 frames = 16 history + 32 future), one core:");
+    println!("  views:        {:>12.0} windows/s", sb.views_per_s);
+    println!("  batch fill:   {:>12.2} GB/s (B = {})   memcpy of the same bytes: {:.2} GB/s", sb.fill_gb_s, sb.batch, sb.memcpy_gb_s);
+    Ok(())
+}

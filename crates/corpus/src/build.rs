@@ -1,1 +1,321 @@
-//! (in progress)
+//! Building a corpus from a config: list files, load and canonicalize them in parallel, filter,
+//! attach texts and capture ids, and write the store. A corrupt file becomes a rejection, never a
+//! failed build.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::Serialize;
+use wbwam_motion::rig::RigProfile;
+use wbwam_motion::smpl::SmplOptions;
+use wbwam_motion::source::{BvhSource, MotionSource, SmplSource};
+use wbwam_motion::CANONICAL_FPS;
+
+use crate::config::{CaptureRule, ConfigError, CorpusConfig, Format, SourceConfig, TextSource};
+use crate::filters::{apply, Rejection};
+use crate::store::{write_corpus, CorpusMeta, CorpusSummary, SequenceRecord, StoreError};
+
+/// A build problem that stops the build (bad config, unwritable output). Bad input files do not.
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    /// The config is wrong.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A glob pattern is invalid.
+    #[error("source `{source_name}`: bad glob `{pattern}`: {message}")]
+    Glob { source_name: String, pattern: String, message: String },
+    /// A rig or mapping named in the config is unknown or invalid.
+    #[error("source `{source_name}`: {message}")]
+    Rig { source_name: String, message: String },
+    /// A text table could not be read.
+    #[error("{path}: {message}")]
+    Text { path: PathBuf, message: String },
+    /// `--shard I/N` is out of range.
+    #[error("shard {index}/{count}: need 0 <= I < N")]
+    Shard { index: usize, count: usize },
+    /// Writing the corpus failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
+
+/// One rejected file or piece, for the report.
+#[derive(Clone, Debug, Serialize)]
+pub struct RejectionEntry {
+    /// Source name.
+    pub source: String,
+    /// Input file.
+    pub file: String,
+    /// Reason and offending value.
+    #[serde(flatten)]
+    pub rejection: Rejection,
+}
+
+/// Part `index` of `count` of a build: file k (in the sorted global file list) goes to part k % count.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ShardSpec {
+    /// This part, 0-based.
+    pub index: usize,
+    /// Number of parts.
+    pub count: usize,
+}
+
+/// The files of every source, sorted, paired with their source index.
+pub fn list_files(config: &CorpusConfig) -> Result<Vec<(usize, PathBuf)>, BuildError> {
+    let mut out = Vec::new();
+    for (si, s) in config.sources.iter().enumerate() {
+        let mut files = Vec::new();
+        for pattern in &s.paths {
+            let paths = glob::glob(pattern).map_err(|e| BuildError::Glob {
+                source_name: s.name.clone(),
+                pattern: pattern.clone(),
+                message: e.to_string(),
+            })?;
+            files.extend(paths.filter_map(Result::ok).filter(|p| p.is_file()));
+        }
+        files.sort();
+        files.dedup();
+        out.extend(files.into_iter().map(|f| (si, f)));
+    }
+    Ok(out)
+}
+
+fn file_stem(path: &Path) -> String {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = name.strip_suffix(".gz").unwrap_or(&name).to_string();
+    match name.rfind('.') {
+        Some(i) => name[..i].to_string(),
+        None => name,
+    }
+}
+
+/// The CMU trial id of a file stem (`07_01`, `131_01`), if it has that shape.
+fn cmu_trial(stem: &str) -> Option<String> {
+    let (s, t) = stem.split_once('_')?;
+    let (s, t) = (s.parse::<u32>().ok()?, t.parse::<u32>().ok()?);
+    Some(format!("{s:02}_{t:02}"))
+}
+
+/// Texts of a source, by file stem.
+struct Texts {
+    table: HashMap<String, Vec<String>>,
+}
+
+impl Texts {
+    fn load(s: &SourceConfig) -> Result<Texts, BuildError> {
+        let mut table = HashMap::new();
+        let read = |p: &Path| std::fs::read_to_string(p).map_err(|e| BuildError::Text { path: p.to_owned(), message: e.to_string() });
+        match (s.text, &s.text_path) {
+            (TextSource::Cmu, Some(p)) => {
+                for line in read(p)?.lines().skip(1) {
+                    if let Some((id, text)) = line.split_once(',') {
+                        let text = text.trim().trim_matches('"').to_string();
+                        if let Some(id) = cmu_trial(id.trim()) {
+                            if !text.is_empty() && text != "Unknown" {
+                                table.insert(id, vec![text]);
+                            }
+                        }
+                    }
+                }
+            }
+            (TextSource::Tsv, Some(p)) => {
+                for line in read(p)?.lines() {
+                    if let Some((name, text)) = line.split_once('\t') {
+                        table.entry(name.to_string()).or_insert_with(Vec::new).push(text.to_string());
+                    }
+                }
+            }
+            _ => {}
+        }
+        Ok(Texts { table })
+    }
+
+    fn for_file(&self, s: &SourceConfig, path: &Path) -> Vec<String> {
+        let stem = file_stem(path);
+        match s.text {
+            TextSource::None => vec![],
+            TextSource::Cmu => cmu_trial(&stem).and_then(|id| self.table.get(&id).cloned()).unwrap_or_default(),
+            TextSource::Tsv => self.table.get(&stem).cloned().unwrap_or_default(),
+            TextSource::Bandai => bandai_text(&stem).into_iter().collect(),
+            TextSource::Humanml3d => s
+                .text_path
+                .as_ref()
+                .and_then(|dir| std::fs::read_to_string(dir.join(format!("{stem}.txt"))).ok())
+                .map(|t| t.lines().filter_map(|l| l.split('#').next()).map(str::trim).filter(|l| !l.is_empty()).map(String::from).collect())
+                .unwrap_or_default(),
+        }
+    }
+}
+
+/// `dataset-1_raise-up-both-hands_feminine_001` -> "raise up both hands, feminine style".
+pub fn bandai_text(stem: &str) -> Option<String> {
+    let parts: Vec<&str> = stem.split('_').collect();
+    if parts.len() < 4 || !parts[0].starts_with("dataset-") {
+        return None;
+    }
+    Some(format!("{}, {} style", parts[1].replace('-', " "), parts[2].replace('-', " ")))
+}
+
+fn capture_id(s: &SourceConfig, path: &Path) -> String {
+    let stem = file_stem(path);
+    match s.capture {
+        CaptureRule::CmuTrial => match cmu_trial(&stem) {
+            Some(id) => format!("cmu:{id}"),
+            None => format!("{}:{stem}", s.name),
+        },
+        CaptureRule::File => format!("{}:{stem}", s.name),
+    }
+}
+
+fn make_source(s: &SourceConfig) -> Result<Box<dyn MotionSource>, BuildError> {
+    let rig_err = |message: String| BuildError::Rig { source_name: s.name.clone(), message };
+    Ok(match s.format {
+        Format::Bvh => {
+            let profile = match (&s.rig, &s.mapping) {
+                (Some(r), _) => Some(RigProfile::by_name(r).ok_or_else(|| {
+                    let names: Vec<String> = RigProfile::builtin().into_iter().map(|p| p.name).collect();
+                    rig_err(format!("unknown rig `{r}` (built in: {})", names.join(", ")))
+                })?),
+                (None, Some(m)) => Some(RigProfile::from_file(m).map_err(|e| rig_err(e.to_string()))?),
+                (None, None) => None,
+            };
+            Box::new(BvhSource { profile, fps_override: s.fps })
+        }
+        Format::Smpl => Box::new(SmplSource { options: SmplOptions { fps: s.fps, up: None } }),
+    })
+}
+
+/// The outcome of loading the files of a build (before writing).
+pub struct Loaded {
+    /// Kept sequences.
+    pub records: Vec<SequenceRecord>,
+    /// Every rejection.
+    pub rejections: Vec<RejectionEntry>,
+    /// Per-source counts (files, dropped leading frames).
+    pub sources: BTreeMap<String, SourceCounts>,
+}
+
+/// Counts per source for the metadata.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SourceCounts {
+    /// Input files.
+    pub files: u64,
+    /// Leading non-motion source frames dropped.
+    pub dropped_leading_frames: u64,
+}
+
+/// Load, canonicalize and filter every file of `config` (or of one part of it).
+pub fn load_all(
+    config: &CorpusConfig,
+    shard: Option<ShardSpec>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Loaded, BuildError> {
+    let mut files = list_files(config)?;
+    if let Some(ShardSpec { index, count }) = shard {
+        if count == 0 || index >= count {
+            return Err(BuildError::Shard { index, count });
+        }
+        files = files.into_iter().enumerate().filter(|(k, _)| k % count == index).map(|(_, f)| f).collect();
+    }
+    let sources: Vec<Box<dyn MotionSource>> = config.sources.iter().map(make_source).collect::<Result<_, _>>()?;
+    let texts: Vec<Texts> = config.sources.iter().map(Texts::load).collect::<Result<_, _>>()?;
+    let total = files.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<(usize, PathBuf, Result<(Vec<SequenceRecord>, Vec<Rejection>, usize), String>)> = files
+        .par_iter()
+        .map(|(si, path)| {
+            let s = &config.sources[*si];
+            let out = sources[*si].load(path, CANONICAL_FPS).map_err(|e| e.to_string()).map(|loaded| {
+                let (pieces, rejections) = apply(&loaded.motion, loaded.raw_max_abs_axis_angle, &config.filters);
+                let whole = pieces.len() == 1 && pieces[0].len() == loaded.motion.frames();
+                let file = path.to_string_lossy().into_owned();
+                let stem = file_stem(path);
+                let records = pieces
+                    .iter()
+                    .enumerate()
+                    .map(|(k, r)| SequenceRecord {
+                        id: if whole { format!("{}/{stem}", s.name) } else { format!("{}/{stem}#{k}", s.name) },
+                        source: s.name.clone(),
+                        file: file.clone(),
+                        capture: capture_id(s, path),
+                        texts: texts[*si].for_file(s, path),
+                        weight: s.weight,
+                        motion: loaded.motion.slice(r.clone()),
+                    })
+                    .collect();
+                (records, rejections, loaded.dropped_leading)
+            });
+            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1, total);
+            (*si, path.clone(), out)
+        })
+        .collect();
+    let mut loaded = Loaded { records: vec![], rejections: vec![], sources: BTreeMap::new() };
+    for s in &config.sources {
+        loaded.sources.entry(s.name.clone()).or_default();
+    }
+    for (si, path, r) in results {
+        let name = config.sources[si].name.clone();
+        let counts = loaded.sources.entry(name.clone()).or_default();
+        counts.files += 1;
+        let file = path.to_string_lossy().into_owned();
+        match r {
+            Ok((records, rejections, dropped)) => {
+                counts.dropped_leading_frames += dropped as u64;
+                loaded.records.extend(records);
+                loaded.rejections.extend(rejections.into_iter().map(|rejection| RejectionEntry { source: name.clone(), file: file.clone(), rejection }));
+            }
+            Err(error) => loaded.rejections.push(RejectionEntry { source: name, file, rejection: Rejection::Unreadable { error } }),
+        }
+    }
+    Ok(loaded)
+}
+
+/// Build a corpus (or one part of it) into `out`.
+pub fn build(
+    config: &CorpusConfig,
+    config_path: &Path,
+    out: &Path,
+    shard: Option<ShardSpec>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<CorpusSummary, BuildError> {
+    let loaded = load_all(config, shard, progress)?;
+    let mut sources = serde_json::Map::new();
+    for (name, counts) in &loaded.sources {
+        let cfg = config.sources.iter().find(|s| &s.name == name);
+        sources.insert(
+            name.clone(),
+            serde_json::json!({
+                "files": counts.files,
+                "dropped_leading_frames": counts.dropped_leading_frames,
+                "config": cfg,
+            }),
+        );
+    }
+    let meta = CorpusMeta {
+        sources: serde_json::Value::Object(sources),
+        rejections: serde_json::to_value(&loaded.rejections).unwrap_or_default(),
+        build: serde_json::json!({
+            "config": config_path.to_string_lossy(),
+            "filters": config.filters,
+            "fps": CANONICAL_FPS,
+        }),
+    };
+    Ok(write_corpus(out, loaded.records, meta)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_and_texts() {
+        assert_eq!(cmu_trial("7_1").as_deref(), Some("07_01"));
+        assert_eq!(cmu_trial("131_03").as_deref(), Some("131_03"));
+        assert_eq!(cmu_trial("acrnn_martial_01"), None);
+        assert_eq!(file_stem(Path::new("a/b/07_01.bvh.gz")), "07_01");
+        assert_eq!(
+            bandai_text("dataset-2_raise-up-both-hands_feminine_001").as_deref(),
+            Some("raise up both hands, feminine style")
+        );
+    }
+}

@@ -1,1 +1,201 @@
-//! (in progress)
+//! The corpus build configuration (TOML).
+//!
+//! ```toml
+//! [filters]                 # all optional; defaults shown
+//! min_frames = 15           # the paper's
+//! max_abs_axis_angle = 5.0  # the paper's, on raw SMPL axis-angle before canonicalization
+//! max_joint_step_deg = 60.0 # ours: any joint turning more between two 30 fps frames
+//! max_root_step_m = 0.5     # ours: root translation jump between two 30 fps frames
+//! on_discontinuity = "drop" # or "split": cut at each discontinuity, keep pieces >= min_frames
+//!
+//! [[source]]
+//! name = "cmu-mb31"
+//! paths = ["cmu/mb31/*.bvh.gz"]   # globs, relative to the config file (or `root`)
+//! format = "bvh"                  # "bvh" or "smpl"
+//! rig = "cmu-mb31"                # or mapping = "my-rig.toml"; absent: auto-detect
+//! fps = 120                       # optional override of the file's rate
+//! text = "cmu"                    # "cmu", "bandai", "humanml3d", "tsv" or "none"
+//! text_path = "cmu/trial_descriptions.csv"
+//! capture = "cmu-trial"           # "cmu-trial" (the subject_trial id) or "file" (default)
+//! weight = 1.0
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// A configuration problem.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    /// The file is not valid TOML of the expected shape.
+    #[error("{path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    /// A value is out of range.
+    #[error("{path}: source `{source_name}`: {message}")]
+    Invalid { path: PathBuf, source_name: String, message: String },
+}
+
+/// What to do with a sequence that has a discontinuity.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum OnDiscontinuity {
+    /// Reject the whole sequence (the paper's behaviour).
+    #[default]
+    Drop,
+    /// Cut at each discontinuity and keep the pieces of at least `min_frames`.
+    Split,
+}
+
+/// Quality filter thresholds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Filters {
+    /// Sequences shorter than this (30 fps frames) are dropped.
+    pub min_frames: usize,
+    /// Any raw source axis-angle component above this (radians) rejects the sequence.
+    pub max_abs_axis_angle: f64,
+    /// A joint turning more than this (degrees) between two 30 fps frames is a discontinuity.
+    pub max_joint_step_deg: f64,
+    /// A root translation step above this (meters) between two 30 fps frames is a discontinuity.
+    pub max_root_step_m: f64,
+    /// Drop or split at discontinuities.
+    pub on_discontinuity: OnDiscontinuity,
+}
+
+impl Default for Filters {
+    fn default() -> Self {
+        Filters {
+            min_frames: 15,
+            max_abs_axis_angle: 5.0,
+            max_joint_step_deg: 60.0,
+            max_root_step_m: 0.5,
+            on_discontinuity: OnDiscontinuity::Drop,
+        }
+    }
+}
+
+/// File format of a source.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Format {
+    /// BVH, `.bvh` or `.bvh.gz`.
+    Bvh,
+    /// SMPL-family `.npz`.
+    Smpl,
+}
+
+/// Where a sequence's texts come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum TextSource {
+    /// No text.
+    #[default]
+    None,
+    /// CMU `trial_descriptions.csv` (`subject_trial,description`), keyed by the file's trial id.
+    Cmu,
+    /// Bandai-Namco file names `dataset-N_{content}_{style}_{NNN}`.
+    Bandai,
+    /// HumanML3D-style `<text_path>/<stem>.txt`, one `caption#tokens#start#end` per line.
+    Humanml3d,
+    /// A `name<TAB>text` table keyed by file stem.
+    Tsv,
+}
+
+/// How copies of one capture are recognised.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum CaptureRule {
+    /// The source name and the file stem.
+    #[default]
+    File,
+    /// The CMU `subject_trial` id (`07_01`), shared by every rig of that trial.
+    CmuTrial,
+}
+
+/// One source of the corpus.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourceConfig {
+    /// Name shown in the stats table.
+    pub name: String,
+    /// Path globs.
+    pub paths: Vec<String>,
+    /// File format.
+    pub format: Format,
+    /// Built-in rig profile name (BVH).
+    pub rig: Option<String>,
+    /// User mapping TOML (BVH).
+    pub mapping: Option<PathBuf>,
+    /// Frame-rate override.
+    pub fps: Option<f64>,
+    /// Where the texts come from.
+    #[serde(default)]
+    pub text: TextSource,
+    /// File the texts come from (CMU csv, TSV table, HumanML3D folder).
+    pub text_path: Option<PathBuf>,
+    /// Capture-id rule.
+    #[serde(default)]
+    pub capture: CaptureRule,
+    /// Sampling weight.
+    #[serde(default = "one")]
+    pub weight: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// A corpus build configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CorpusConfig {
+    /// Folder that relative paths start from (default: the config file's folder).
+    pub root: Option<PathBuf>,
+    /// Quality filters.
+    #[serde(default)]
+    pub filters: Filters,
+    /// Sources.
+    #[serde(rename = "source")]
+    pub sources: Vec<SourceConfig>,
+}
+
+impl CorpusConfig {
+    /// Parse TOML; relative paths resolve against `base` (or the config's `root`, itself relative to `base`).
+    pub fn from_toml(text: &str, origin: &Path, base: &Path) -> Result<CorpusConfig, ConfigError> {
+        let mut c: CorpusConfig =
+            toml::from_str(text).map_err(|e| ConfigError::Parse { path: origin.to_owned(), message: e.to_string() })?;
+        let root = match &c.root {
+            Some(r) => base.join(r),
+            None => base.to_owned(),
+        };
+        for s in &mut c.sources {
+            let invalid = |message: String| ConfigError::Invalid { path: origin.to_owned(), source_name: s.name.clone(), message };
+            if !(s.weight >= 0.0 && s.weight.is_finite()) {
+                return Err(invalid(format!("weight must be >= 0, not {}", s.weight)));
+            }
+            if s.paths.is_empty() {
+                return Err(invalid("no paths".into()));
+            }
+            if s.rig.is_some() && s.mapping.is_some() {
+                return Err(invalid("give rig or mapping, not both".into()));
+            }
+            if matches!(s.text, TextSource::Cmu | TextSource::Tsv | TextSource::Humanml3d) && s.text_path.is_none() {
+                return Err(invalid(format!("text = {:?} needs text_path", s.text)));
+            }
+            s.paths = s.paths.iter().map(|p| root.join(p).to_string_lossy().into_owned()).collect();
+            s.mapping = s.mapping.as_ref().map(|m| root.join(m));
+            s.text_path = s.text_path.as_ref().map(|m| root.join(m));
+        }
+        c.root = Some(root);
+        Ok(c)
+    }
+
+    /// Read a config file.
+    pub fn from_file(path: &Path) -> Result<CorpusConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.to_owned(), source })?;
+        CorpusConfig::from_toml(&text, path, path.parent().unwrap_or(Path::new(".")))
+    }
+}

@@ -1,9 +1,11 @@
 //! The motion corpus: quality filters, versioned memory-mapped shards, normalization statistics,
 //! the held-out split, nested scale subsets and the window sampler.
 
+pub mod bench;
 pub mod build;
 pub mod config;
 pub mod filters;
+pub mod report;
 pub mod sampler;
 pub mod split;
 pub mod stats;

@@ -30,8 +30,9 @@ use crate::rotation::{add, Axis, EulerOrder, Quat, Vec3};
 pub const SYNTH_RIG: &str = "wbwam-synth";
 /// The synthetic rig's length unit (centimeters) in meters.
 pub const UNITS_TO_METERS: f64 = 0.01;
-/// Frame rate the synthetic source is written at unless asked otherwise, frames per second.
-pub const DEFAULT_FPS: f64 = 30.0;
+/// Frame rate the synthetic source is written at unless asked otherwise, frames per second: the
+/// canonical rate, so the default output needs no resampling.
+pub const DEFAULT_FPS: f64 = crate::motion::CANONICAL_FPS;
 
 /// Angle of the arms below horizontal at zero rotation (degrees): the rig's A-pose.
 const ARM_DROP_DEG: f64 = 70.0;
@@ -62,6 +63,8 @@ const HEEL: Vec3 = [0.0, -7.0, -5.0];
 /// `Calf` offset from `Thigh` and `Foot` offset from `Calf` (cm): the thigh and shank segments.
 const THIGH_SEGMENT: Vec3 = [0.0, -42.5, 0.5];
 const SHANK_SEGMENT: Vec3 = [0.0, -43.0, -1.0];
+/// Hip abduction of quiet standing (degrees): feet a little apart.
+const STANCE_HIP_ABD: f64 = 2.0;
 /// Effective leg length (cm) used to turn hip swing into walking speed (hip height less a little
 /// knee flexion), so stride and speed agree and the feet do not visibly skate.
 const LEG_CM: f64 = 88.0;
@@ -184,13 +187,7 @@ pub fn generate(seed: u64, clips_per_kind: usize, seconds: f64, fps: f64) -> Vec
 ///
 /// # Panics
 /// As [`generate`].
-pub fn write_dataset(
-    dir: &Path,
-    seed: u64,
-    clips_per_kind: usize,
-    seconds: f64,
-    fps: f64,
-) -> io::Result<Vec<PathBuf>> {
+pub fn write_dataset(dir: &Path, seed: u64, clips_per_kind: usize, seconds: f64, fps: f64) -> io::Result<Vec<PathBuf>> {
     fs::create_dir_all(dir)?;
     let clips = generate(seed, clips_per_kind, seconds, fps);
     let mut paths = Vec::with_capacity(clips.len());
@@ -234,7 +231,9 @@ fn rig() -> Vec<JointDef> {
     let joint = |name, parent, offset, end_site| JointDef { name, parent: Some(parent), offset, end_site };
     let mut r = vec![JointDef { name: "Root", parent: None, offset: [0.0; 3], end_site: None }];
     r.push(joint("Pelvis", ROOT, [0.0, 96.0, 0.0], None));
-    for (s, names) in [(1.0, ["Thigh_L", "Calf_L", "Foot_L", "Toe_L"]), (-1.0, ["Thigh_R", "Calf_R", "Foot_R", "Toe_R"])] {
+    for (s, names) in
+        [(1.0, ["Thigh_L", "Calf_L", "Foot_L", "Toe_L"]), (-1.0, ["Thigh_R", "Calf_R", "Foot_R", "Toe_R"])]
+    {
         let thigh = r.len();
         r.push(joint(names[0], PELVIS, [9.0 * s, -3.5, 0.0], None));
         r.push(joint(names[1], thigh, THIGH_SEGMENT, None));
@@ -371,7 +370,8 @@ fn clavicle(side: Side, elev: f64, protr: f64) -> Quat {
 }
 
 /// Hip (`Thigh`) local rotation: `flex` swings the thigh forward, `abd` out, `ext_rot` turns the toes
-/// out (applied first, then abduction, so flexion near 90 degrees stays clear of Euler gimbal lock).
+/// out. Flexion is applied last, so the ZXY middle angle stays within 90 - `abd` degrees and a thigh
+/// flexed past horizontal in a squat does not reach Euler gimbal lock.
 fn hip(side: Side, flex: f64, abd: f64, ext_rot: f64) -> Quat {
     rx(-flex) * rz(side.s() * abd) * ry(side.s() * ext_rot)
 }
@@ -392,15 +392,10 @@ fn hip_rotation_for_ankle_x(side: Side, abd: f64, knee_flex: f64, target_x: f64,
         return nominal;
     }
     let spread = (c / rho).acos();
-    let wrap = |u: f64| (u - want + PI).rem_euclid(TAU) - PI;
-    let u = [phi + spread, phi - spread].into_iter().map(wrap).fold(f64::NAN, |best, d| {
-        if best.is_nan() || d.abs() < best.abs() {
-            d
-        } else {
-            best
-        }
-    });
-    side.s() * (want + u).to_degrees()
+    // Signed difference from `want` in (-pi, pi], so the pick ignores whole turns.
+    let off = |u: f64| (u - want + PI).rem_euclid(TAU) - PI;
+    let (d1, d2) = (off(phi + spread), off(phi - spread));
+    side.s() * (want + if d1.abs() <= d2.abs() { d1 } else { d2 }).to_degrees()
 }
 
 /// Knee (`Calf`) flexion: the shank swings back.
@@ -544,7 +539,7 @@ impl Stance {
         }
         p[HEAD] = bend(self.sway[3].at(t), 0.0, 0.0);
         for side in Side::BOTH {
-            p[THIGH[side.i()]] = hip(side, 0.0, 2.0, self.toe_out);
+            p[THIGH[side.i()]] = hip(side, 0.0, STANCE_HIP_ABD, self.toe_out);
             p[UPPER_ARM[side.i()]] = shoulder(side, 0.0, 8.0, 0.0);
             p[FOREARM[side.i()]] = elbow(side, 12.0);
         }
@@ -599,11 +594,7 @@ impl Walk {
         // bias + amp to extension amp - bias in half a cycle. Range 0.65-1.2 m/s.
         let half_stride = LEG_CM * ((hip_bias + hip_amp).to_radians().sin() + (hip_amp - hip_bias).to_radians().sin());
         let speed = 2.0 * half_stride / period;
-        let turn_rate = if rng.gen_bool(0.4) {
-            rng.gen_range(6.0..15.0) * Side::pick(rng).s()
-        } else {
-            0.0
-        };
+        let turn_rate = if rng.gen_bool(0.4) { rng.gen_range(6.0..15.0) * Side::pick(rng).s() } else { 0.0 };
         let pace = if speed < 85.0 {
             " slowly"
         } else if speed > 105.0 {
@@ -616,7 +607,7 @@ impl Walk {
             r if r < 0.0 => " while turning to the right",
             _ => "",
         };
-        let verb = ["walks forward", "walks ahead", "takes a walk"][rng.gen_range(0..3)];
+        let verb = ["walks forward", "walks ahead", "is walking"][rng.gen_range(0..3)];
         Walk {
             period,
             phase0: rng.gen_range(0.0..TAU),
@@ -693,14 +684,15 @@ enum Arms {
 struct Reach {
     stance: Stance,
     arms: Arms,
-    /// Peak shoulder flexion (degrees): under 110 reaches forward, above reaches up.
+    /// Peak arm angle forward of the world vertical (degrees): under 110 reaches forward, above up.
     flex: f64,
     /// Shoulder abduction at the peak, degrees (kept off the A-pose plane so the ZXY channels stay
     /// clear of gimbal lock as the arm passes horizontal).
     abd: f64,
     /// Elbow flexion at rest, degrees (the elbow straightens to 4 degrees at the peak).
     elbow_rest: f64,
-    /// Peak forward trunk lean and trunk twist toward a single reaching arm, degrees.
+    /// Peak forward trunk lean, and the trunk twist that brings a single reaching arm's shoulder
+    /// forward, degrees.
     lean: f64,
     twist: f64,
     /// Reach cycle duration (s) and phase at t = 0 (radians).
@@ -723,7 +715,9 @@ impl Reach {
         let text = match (up, rng.gen_bool(0.5)) {
             (true, true) => format!("synthetic: a person reaches up with {whom} and lowers {it} again"),
             (true, false) => format!("synthetic: someone stretches {whom} overhead, then back down"),
-            (false, true) => format!("synthetic: a person reaches forward with {whom}, leaning in, and pulls {it} back"),
+            (false, true) => {
+                format!("synthetic: a person reaches forward with {whom}, leaning in, and pulls {it} back")
+            }
             (false, false) => format!("synthetic: someone extends {whom} out in front and brings {it} back"),
         };
         Reach {
@@ -751,7 +745,8 @@ impl Reach {
         for &side in sides {
             let i = side.i();
             p[CLAVICLE[i]] = clavicle(side, 8.0 * r * self.flex / 150.0, 10.0 * r);
-            p[UPPER_ARM[i]] = shoulder(side, self.flex * r, 8.0 + (self.abd - 8.0) * r, 0.0);
+            // The shoulder adds the trunk's lean, so leaning in carries the hand further, not lower.
+            p[UPPER_ARM[i]] = shoulder(side, (self.flex + self.lean) * r, 8.0 + (self.abd - 8.0) * r, 0.0);
             p[FOREARM[i]] = elbow(side, self.elbow_rest + (4.0 - self.elbow_rest) * r);
             p[TWIST[i]] = forearm_twist(side, 40.0 * r);
             p[HAND[i]] = wrist(side, 15.0 * r);
@@ -779,7 +774,9 @@ struct Squat {
     period: f64,
     phase0: f64,
     /// At the bottom: thigh angle forward of vertical, shank angle forward of vertical (ankle
-    /// dorsiflexion), forward pelvis tilt, spine flexion, shoulder flexion, knees-out abduction, degrees.
+    /// dorsiflexion), forward pelvis tilt, spine flexion, arm angle forward of the world vertical
+    /// (the shoulder adds the trunk's lean so the arms reach forward, not down), knees-out
+    /// abduction, degrees.
     thigh: f64,
     shank: f64,
     tilt: f64,
@@ -796,7 +793,8 @@ impl Squat {
         let text = if rng.gen_bool(0.5) {
             format!("synthetic: a person does {depth}squats, arms held out in front")
         } else {
-            format!("synthetic: someone squats {}down and stands back up", if depth.is_empty() { "" } else { "deeply " })
+            let how = if depth.is_empty() { "squats down" } else { "sinks into a deep squat" };
+            format!("synthetic: someone {how} and stands back up")
         };
         Squat {
             stance: Stance::sample(rng),
@@ -821,12 +819,13 @@ impl Squat {
             let i = side.i();
             // Tilting the pelvis forward swings the legs back with it, so the hip flexes that much more
             // for the same thigh angle; the knee angle is the thigh's plus the shank's forward lean.
-            let (abd, flex) = (2.0 + self.knees_out * d, thigh + shank);
-            let rest_x = hip(side, 0.0, 2.0, self.stance.toe_out).rotate(add(THIGH_SEGMENT, SHANK_SEGMENT))[0];
+            let (abd, flex) = (STANCE_HIP_ABD + self.knees_out * d, thigh + shank);
+            let rest_x =
+                hip(side, 0.0, STANCE_HIP_ABD, self.stance.toe_out).rotate(add(THIGH_SEGMENT, SHANK_SEGMENT))[0];
             let rotation = hip_rotation_for_ankle_x(side, abd, flex, rest_x, self.stance.toe_out);
             p[THIGH[i]] = hip(side, thigh + tilt, abd, rotation);
             p[CALF[i]] = knee(flex);
-            p[UPPER_ARM[i]] = shoulder(side, self.arm_flex * d, 8.0 + 4.0 * d, 0.0);
+            p[UPPER_ARM[i]] = shoulder(side, (self.arm_flex + self.tilt + self.trunk) * d, 8.0 + 4.0 * d, 0.0);
             p[FOREARM[i]] = elbow(side, 12.0 + 8.0 * d);
         }
         for &j in &SPINE {
@@ -938,6 +937,7 @@ fn num(v: f64) -> String {
     }
 }
 
+/// Append the BVH hierarchy block of joint `j` and everything below it, indented by `depth` tabs.
 fn write_hierarchy(rig: &[JointDef], j: usize, depth: usize, out: &mut String) {
     let pad = "\t".repeat(depth);
     let def = &rig[j];
@@ -1291,7 +1291,8 @@ mod tests {
                     }
                     SyntheticKind::Squat => {
                         let y: Vec<f64> = frames.iter().map(|f| f.1[1]).collect();
-                        let drop = y.iter().cloned().fold(f64::MIN, f64::max) - y.iter().cloned().fold(f64::MAX, f64::min);
+                        let drop =
+                            y.iter().cloned().fold(f64::MIN, f64::max) - y.iter().cloned().fold(f64::MAX, f64::min);
                         assert!(drop >= 20.0, "{}: root goes down only {drop} cm", clip.name);
                     }
                     _ => {}
@@ -1358,9 +1359,9 @@ mod tests {
         let tsv = fs::read_to_string(dir.path().join("texts.tsv")).unwrap();
         let expected: Vec<String> = clips.iter().map(|c| format!("{}\t{}", c.name, c.text)).collect();
         assert_eq!(tsv.lines().collect::<Vec<_>>(), expected);
-        let leftovers = fs::read_dir(dir.path()).unwrap().filter(|e| {
-            e.as_ref().unwrap().file_name().to_string_lossy().ends_with(".tmp")
-        });
+        let leftovers = fs::read_dir(dir.path())
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().ends_with(".tmp"));
         assert_eq!(leftovers.count(), 0);
     }
 }

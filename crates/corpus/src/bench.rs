@@ -1,0 +1,104 @@
+//! Benchmarks behind `wbwam bench` (measured, never asserted in tests). Everything runs on one thread
+//! so the figures are per core.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use serde::Serialize;
+use wbwam_motion::bvh::Bvh;
+use wbwam_motion::canonicalize::{canonicalize_bvh, Canonicalizer};
+use wbwam_motion::rig::detect;
+
+use crate::sampler::{bench_fill, bench_views, WindowSampler};
+use crate::store::Corpus;
+
+/// Canonicalization throughput on a set of files, beside the parse floor.
+#[derive(Clone, Debug, Serialize)]
+pub struct CanonicalizationBench {
+    /// Files measured.
+    pub files: usize,
+    /// Source frames in them.
+    pub frames: usize,
+    /// Inflate + parse only, source frames per second.
+    pub floor_fps: f64,
+    /// Inflate + parse + canonicalize + resample to 30 fps, source frames per second.
+    pub end_to_end_fps: f64,
+    /// end_to_end / floor time ratio (target <= 1.5).
+    pub ratio: f64,
+    /// Per rig: canonicalization of already parsed channel values, frames per second.
+    pub per_rig: Vec<(String, usize, f64)>,
+}
+
+/// Measure canonicalization on `files` (each read once to warm the page cache first).
+pub fn canonicalization(files: &[PathBuf]) -> CanonicalizationBench {
+    for f in files {
+        let _ = std::fs::read(f);
+    }
+    let t0 = Instant::now();
+    let mut frames = 0;
+    let mut parsed = Vec::new();
+    for f in files {
+        if let Ok(b) = Bvh::read(f) {
+            frames += b.frames();
+            parsed.push(b);
+        }
+    }
+    let floor = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    for f in files {
+        if let Ok(b) = Bvh::read(f) {
+            if let Ok(p) = detect(&b) {
+                std::hint::black_box(canonicalize_bvh(&b, p, 30.0).ok());
+            }
+        }
+    }
+    let e2e = t1.elapsed().as_secs_f64();
+    let mut per_rig: Vec<(String, usize, f64)> = Vec::new();
+    let mut groups: std::collections::BTreeMap<String, Vec<(&Bvh, Canonicalizer)>> = Default::default();
+    for b in &parsed {
+        if let Ok(p) = detect(b) {
+            if let Ok(c) = Canonicalizer::new(b, p) {
+                groups.entry(c.profile.name.clone()).or_default().push((b, c));
+            }
+        }
+    }
+    for (rig, items) in groups {
+        let n: usize = items.iter().map(|(b, _)| b.frames()).sum();
+        let t = Instant::now();
+        for (b, c) in &items {
+            std::hint::black_box(c.run(b));
+        }
+        per_rig.push((rig, n, n as f64 / t.elapsed().as_secs_f64()));
+    }
+    CanonicalizationBench {
+        files: parsed.len(),
+        frames,
+        floor_fps: frames as f64 / floor,
+        end_to_end_fps: frames as f64 / e2e,
+        ratio: e2e / floor,
+        per_rig,
+    }
+}
+
+/// Window sampler throughput.
+#[derive(Clone, Debug, Serialize)]
+pub struct SamplerBench {
+    /// Zero-copy window views per second.
+    pub views_per_s: f64,
+    /// Batch size used for filling.
+    pub batch: usize,
+    /// Filling a contiguous (B, 48, 63) f32 batch, GB/s.
+    pub fill_gb_s: f64,
+    /// memcpy of the same bytes, GB/s.
+    pub memcpy_gb_s: f64,
+}
+
+/// Measure the sampler on the training split of `corpus`.
+pub fn sampler(corpus: &Corpus, batch: usize) -> Result<SamplerBench, crate::sampler::SamplerError> {
+    let train = corpus.split_indices(crate::split::Split::Train);
+    let mut s = WindowSampler::new(corpus, &train, 0)?;
+    let views_per_s = bench_views(&mut s, 2_000_000);
+    let mut buf = vec![0f32; batch * crate::sampler::WINDOW_FLOATS];
+    let (fill_gb_s, memcpy_gb_s) = bench_fill(&mut s, &mut buf, 200);
+    Ok(SamplerBench { views_per_s, batch, fill_gb_s, memcpy_gb_s })
+}
