@@ -340,14 +340,22 @@ fn preview(input: &Path, rig: &RigArgs, out: &Path, columns: usize) -> Result<()
     } else {
         Quat::IDENTITY
     };
+    // Only the pelvis subtree is drawn: joints above it (a root at the world origin) would squash the figure.
+    let pelvis = conv.mapping()[0].unwrap_or(0);
+    let mut in_body = vec![false; bvh.joints.len()];
+    for (j, joint) in bvh.joints.iter().enumerate() {
+        in_body[j] = j == pelvis || joint.parent.is_some_and(|p| in_body[p]);
+    }
     let step = bvh.fps() / c.motion.fps;
     let frames: Vec<Vec<[f64; 3]>> = (0..c.motion.frames())
         .map(|k| {
             let t = ((start as f64 + k as f64 * step).round() as usize).min(bvh.frames().saturating_sub(1));
-            bvh.world(t).1.into_iter().map(|p| world.rotate(p)).collect()
+            let pos = bvh.world(t).1.into_iter().map(|p| world.rotate(p));
+            pos.zip(&in_body).map(|(p, &keep)| if keep { p } else { [f64::NAN; 3] }).collect()
         })
         .collect();
-    let parents: Vec<i32> = bvh.joints.iter().map(|j| j.parent.map_or(-1, |p| p as i32)).collect();
+    let parents: Vec<i32> =
+        bvh.joints.iter().enumerate().map(|(j, b)| if j == pelvis { -1 } else { b.parent.map_or(-1, |p| p as i32) }).collect();
     let mut source = Track::new(format!("source ({})", c.rig), parents, frames, [90, 90, 90]);
     let mut mapped = vec![false; bvh.joints.len()];
     for s in conv.mapping().iter().flatten() {
