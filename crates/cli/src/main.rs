@@ -427,15 +427,11 @@ fn bench(data: Option<PathBuf>, corpus: Option<PathBuf>, json: bool) -> Result<(
     });
     let files: Vec<PathBuf> = match &data {
         Some(d) => {
-            let cfg = CorpusConfig::from_toml(
-                &std::fs::read_to_string("configs/shared-data.toml").context("configs/shared-data.toml (run from the repo root or pass --data)")?,
-                Path::new("configs/shared-data.toml"),
-                Path::new("configs"),
-            )?;
-            let mut cfg = cfg;
-            for s in &mut cfg.sources {
-                s.paths = s.paths.iter().map(|p| p.replace("../../shared/data", &d.to_string_lossy())).collect();
-            }
+            let text = std::fs::read_to_string("configs/shared-data.toml")
+                .context("configs/shared-data.toml (run from the repo root)")?;
+            let abs = std::fs::canonicalize(d).with_context(|| format!("data folder {}", d.display()))?;
+            let text = text.replace("root = \"../../shared/data\"", &format!("root = {:?}", abs.to_string_lossy()));
+            let cfg = CorpusConfig::from_toml(&text, Path::new("configs/shared-data.toml"), Path::new("configs"))?;
             wbwam_corpus::build::list_files(&cfg)?.into_iter().map(|(_, f)| f).collect()
         }
         None => wbwam_motion::synthetic::write_dataset(&tmp.join("bvh"), 0, 8, 6.0, 120.0)?,

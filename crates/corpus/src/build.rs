@@ -185,6 +185,9 @@ fn make_source(s: &SourceConfig) -> Result<Box<dyn MotionSource>, BuildError> {
     })
 }
 
+/// One file's outcome: its kept pieces, its rejections and the leading frames dropped, or the error.
+type FileOutcome = (usize, PathBuf, Result<(Vec<SequenceRecord>, Vec<Rejection>, usize), String>);
+
 /// The outcome of loading the files of a build (before writing).
 pub struct Loaded {
     /// Kept sequences.
@@ -221,7 +224,7 @@ pub fn load_all(
     let texts: Vec<Texts> = config.sources.iter().map(Texts::load).collect::<Result<_, _>>()?;
     let total = files.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<(usize, PathBuf, Result<(Vec<SequenceRecord>, Vec<Rejection>, usize), String>)> = files
+    let results: Vec<FileOutcome> = files
         .par_iter()
         .map(|(si, path)| {
             let s = &config.sources[*si];

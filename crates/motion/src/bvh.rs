@@ -96,16 +96,25 @@ impl Bvh {
     /// Local rotation of joint `j` in frame `t` (identity if the joint has no rotation channels).
     pub fn local_rotation(&self, j: usize, frame: &[f32]) -> Quat {
         let joint = &self.joints[j];
-        let Some(order) = joint.rotation_order else { return Quat::IDENTITY };
-        let mut angles = [0.0; 3];
-        let mut k = 0;
+        if joint.rotation_order.is_none() {
+            return Quat::IDENTITY;
+        }
+        let mut q = Quat::IDENTITY;
         for (c, ch) in joint.channels.iter().enumerate() {
-            if let Channel::Rotation(_) = ch {
-                angles[k] = (frame[joint.channel_start + c] as f64).to_radians();
-                k += 1;
+            if let Channel::Rotation(axis) = ch {
+                // Half-angle sine and cosine in f32: the values are f32 degrees already, and this is
+                // the hot loop of canonicalization (three per joint and frame).
+                let (s, co) = (0.5 * frame[joint.channel_start + c].to_radians()).sin_cos();
+                let (s, co) = (s as f64, co as f64);
+                let r = match axis {
+                    Axis::X => Quat { w: co, x: s, y: 0.0, z: 0.0 },
+                    Axis::Y => Quat { w: co, x: 0.0, y: s, z: 0.0 },
+                    Axis::Z => Quat { w: co, x: 0.0, y: 0.0, z: s },
+                };
+                q = q * r;
             }
         }
-        Quat::from_euler(order, angles)
+        q
     }
 
     /// Local translation of joint `j` in frame `t`: its position channels where present, else OFFSET.

@@ -312,7 +312,7 @@ fn infer_units(bvh: &Bvh, map: &[Option<usize>; NUM_SKELETON_JOINTS], p0: &[Vec3
             ys.iter().cloned().fold(f64::MIN, f64::max) - ys.iter().cloned().fold(f64::MAX, f64::min)
         }
     };
-    if !(src_len > 0.0) {
+    if src_len.is_nan() || src_len <= 0.0 {
         return 1.0;
     }
     let raw = canon_len / src_len;

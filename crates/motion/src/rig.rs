@@ -354,6 +354,64 @@ mod tests {
     }
 
     #[test]
+    fn synthetic_profile_matches_the_generator() {
+        let p = RigProfile::by_name(crate::synthetic::SYNTH_RIG).unwrap();
+        for (canon, source) in crate::synthetic::rig_mapping() {
+            assert_eq!(p.joints[joint_index(canon).unwrap()].as_deref(), Some(source), "{canon}");
+        }
+        let clip = &crate::synthetic::generate(0, 1, 1.0, 30.0)[0];
+        let bvh = Bvh::parse(&clip.bvh, Path::new("synthetic.bvh")).unwrap();
+        assert_eq!(detect(&bvh).unwrap().name, crate::synthetic::SYNTH_RIG);
+    }
+
+    #[test]
+    fn heuristic_maps_a_mixamo_style_rig() {
+        let mut bvh = Bvh { joints: vec![], frame_time: 1.0 / 30.0, values: vec![], channels: 0 };
+        let mut add = |name: &str, parent: Option<usize>, offset: [f64; 3]| {
+            bvh.joints.push(crate::bvh::BvhJoint {
+                name: name.to_string(),
+                parent,
+                offset,
+                channels: vec![],
+                channel_start: 0,
+                end_site: None,
+                rotation_order: None,
+                position_channels: [None; 3],
+            });
+            bvh.joints.len() - 1
+        };
+        let hips = add("mixamorig:Hips", None, [0.0, 100.0, 0.0]);
+        let mut p = hips;
+        for n in ["mixamorig:Spine", "mixamorig:Spine1", "mixamorig:Spine2"] {
+            p = add(n, Some(p), [0.0, 10.0, 0.0]);
+        }
+        let chest = p;
+        let neck = add("mixamorig:Neck", Some(chest), [0.0, 10.0, 0.0]);
+        add("mixamorig:Head", Some(neck), [0.0, 10.0, 0.0]);
+        for (side, sx) in [("Left", 1.0), ("Right", -1.0)] {
+            let s = add(&format!("mixamorig:{side}Shoulder"), Some(chest), [sx * 5.0, 8.0, 0.0]);
+            let a = add(&format!("mixamorig:{side}Arm"), Some(s), [sx * 10.0, 0.0, 0.0]);
+            let f = add(&format!("mixamorig:{side}ForeArm"), Some(a), [sx * 25.0, 0.0, 0.0]);
+            add(&format!("mixamorig:{side}Hand"), Some(f), [sx * 25.0, 0.0, 0.0]);
+            let u = add(&format!("mixamorig:{side}UpLeg"), Some(hips), [sx * 9.0, -5.0, 0.0]);
+            let l = add(&format!("mixamorig:{side}Leg"), Some(u), [0.0, -40.0, 0.0]);
+            let ft = add(&format!("mixamorig:{side}Foot"), Some(l), [0.0, -40.0, 0.0]);
+            add(&format!("mixamorig:{side}ToeBase"), Some(ft), [0.0, -5.0, 12.0]);
+        }
+        let p = heuristic(&bvh).unwrap();
+        let get = |c: &str| p.joints[joint_index(c).unwrap()].clone().unwrap_or_default();
+        assert_eq!(get("left_hip"), "mixamorig:LeftUpLeg");
+        assert_eq!(get("right_knee"), "mixamorig:RightLeg");
+        assert_eq!(get("left_foot"), "mixamorig:LeftToeBase");
+        assert_eq!(get("left_collar"), "mixamorig:LeftShoulder");
+        assert_eq!(get("left_shoulder"), "mixamorig:LeftArm");
+        assert_eq!(get("right_elbow"), "mixamorig:RightForeArm");
+        assert_eq!(get("spine1"), "mixamorig:Spine");
+        assert_eq!(get("spine3"), "mixamorig:Spine2");
+        assert_eq!(get("pelvis"), "mixamorig:Hips");
+    }
+
+    #[test]
     fn frame_spec_builds_a_rotation() {
         let m = parse_frame("x:-y z:-x").unwrap();
         // Local X goes to canonical -Y, local Z to -X, so local Y goes to Z (right-handed).

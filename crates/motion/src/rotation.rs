@@ -68,6 +68,14 @@ pub struct Quat {
     pub z: f64,
 }
 
+impl std::ops::Neg for Quat {
+    type Output = Quat;
+    /// `-q`, the same rotation.
+    fn neg(self) -> Quat {
+        Quat { w: -self.w, x: -self.x, y: -self.y, z: -self.z }
+    }
+}
+
 impl Mul for Quat {
     type Output = Quat;
     fn mul(self, b: Quat) -> Quat {
@@ -102,7 +110,7 @@ impl Quat {
     /// Axis-angle vector in the ball of radius pi.
     pub fn to_axis_angle(self) -> Vec3 {
         // Pick the hemisphere w >= 0 so the angle is in [0, pi].
-        let q = if self.w < 0.0 { self.neg() } else { self };
+        let q = if self.w < 0.0 { -self } else { self };
         let v = [q.x, q.y, q.z];
         let s = norm(v);
         // atan2 is well conditioned both near 0 (s -> 0) and near pi (w -> 0), unlike acos(w).
@@ -111,10 +119,6 @@ impl Quat {
         scale(v, k)
     }
 
-    /// `-q`, the same rotation.
-    pub fn neg(self) -> Quat {
-        Quat { w: -self.w, x: -self.x, y: -self.y, z: -self.z }
-    }
 
     /// The inverse rotation (conjugate of a unit quaternion).
     pub fn conj(self) -> Quat {
@@ -170,7 +174,7 @@ impl Quat {
         };
         let q = q.normalize();
         if q.w < 0.0 {
-            q.neg()
+            -q
         } else {
             q
         }
@@ -207,7 +211,7 @@ impl Quat {
         let mut b = b;
         let mut d = self.dot(b);
         if d < 0.0 {
-            b = b.neg();
+            b = -b;
             d = -d;
         }
         if d > 0.9995 {

@@ -1,0 +1,146 @@
+//! One real file of every rig in `../shared/data`: detection, segment directions against the
+//! source skeleton, and leading non-motion frame dropping.
+//!
+//! Segment directions are compared in the world frame: every rig here is Y-up, so the canonical
+//! world (root_orient, trans) is the source world, and comparing world directions is comparing
+//! directions relative to the pelvis once the pelvis orientations agree.
+
+mod common;
+
+use wbwam_motion::bvh::Bvh;
+use wbwam_motion::canonicalize::{canonicalize_bvh, Canonicalizer, LeadingReason};
+use wbwam_motion::rig::detect;
+use wbwam_motion::rotation::{dot, normalized, sub};
+use wbwam_motion::skeleton::{segment_child, JOINT_NAMES, NUM_SKELETON_JOINTS};
+use wbwam_motion::Axis;
+
+const RIGS: [(&str, &str); 7] = [
+    ("cmu/mb31/07_01", "cmu-mb31"),
+    ("cmu/daz/07_01", "cmu-daz43"),
+    ("cmu/cc/07_05", "cmu-cc-hiproot"),
+    ("cmu/cc/02_01", "cmu-cc-boneroot"),
+    ("cmu/max31/131_01", "cmu-max31"),
+    ("bandai/dataset-1/data/dataset-1_walk_normal_001", "bandai22"),
+    ("humanoid/lafan1_human_bvh/walk4_subject1", "lafan1"),
+];
+
+/// Limb segments (canonical joint c whose segment is c -> segment_child(c)): hips (thighs),
+/// knees (shins), shoulders (upper arms), elbows (forearms), both sides.
+const LIMBS: [usize; 8] = [1, 2, 4, 5, 16, 17, 18, 19];
+/// Limb bound, degrees: a limb segment has no folded source joint that bends it.
+const LIMB_BOUND_DEG: f64 = 0.5;
+/// Bound for every other segment (pelvis->spine1, spine chain, neck, collars, ankle->foot),
+/// degrees. Looser because such a segment can fold an extra source joint between its two mapped
+/// joints, whose own rotation bends the source chain where the canonical segment stays straight.
+/// Measured (every 10th frame, one file per rig): every non-limb segment is exact (< 1e-3 deg)
+/// except cc's spine3 -> neck, which folds `CC_Base_NeckTwist01` between `CC_Base_Spine02`
+/// (spine3) and `CC_Base_NeckTwist02` (neck): 2.57 deg on cmu/cc/07_05 (hiproot), 1.63 deg on
+/// cmu/cc/02_01 (boneroot). mb31/max31 map spine3 = `Neck` (zero offset) and neck = `Neck1`, so
+/// their neck segments fold nothing and are exact; the cc limb twist bones
+/// (`ThighTwist`, `CalfTwist`, ...) sit along the bone and turn about it, so limbs stay exact.
+/// Bound: about twice the worst measured value.
+const OTHER_BOUND_DEG: f64 = 5.0;
+
+/// The nearest mapped canonical joint down the segment chain of c (as canonicalize does).
+fn mapped_below(map: &[Option<usize>; NUM_SKELETON_JOINTS], c: usize) -> Option<usize> {
+    let mut k = segment_child(c)?;
+    loop {
+        if map[k].is_some() {
+            return Some(k);
+        }
+        k = segment_child(k)?;
+    }
+}
+
+#[test]
+fn segment_directions_every_rig() {
+    let Some(root) = common::shared_data() else { return };
+    let mut failures = Vec::new();
+    let mut worst_other: f64 = 0.0;
+    println!("{:<50} {:>16} -> {:<16} {:>9}", "file", "segment", "", "max deg");
+    for (rel, rig) in RIGS {
+        let bvh = Bvh::read(&root.join(format!("{rel}.bvh.gz"))).expect("read");
+        let profile = detect(&bvh).expect("detect");
+        assert_eq!(profile.name, rig, "{rel}: detected {} instead of {rig}", profile.name);
+        assert_eq!(profile.up, Axis::Y, "{rel}: this test assumes a Y-up rig");
+        let conv = Canonicalizer::new(&bvh, profile).expect("canonicalizer");
+        let map = *conv.mapping();
+        let m = conv.run(&bvh);
+        assert_eq!(m.frames(), bvh.frames());
+        for c in 0..NUM_SKELETON_JOINTS {
+            let Some(sc) = map[c] else { continue };
+            let Some(k) = mapped_below(&map, c) else { continue };
+            let sk = map[k].unwrap();
+            let mut worst: f64 = 0.0;
+            for t in (0..bvh.frames()).step_by(10) {
+                let (_, sp) = bvh.world(t);
+                let cp = m.joint_positions(t);
+                let (Some(a), Some(b)) = (normalized(sub(cp[k], cp[c])), normalized(sub(sp[sk], sp[sc]))) else {
+                    continue;
+                };
+                worst = worst.max(dot(a, b).clamp(-1.0, 1.0).acos().to_degrees());
+            }
+            let limb = LIMBS.contains(&c);
+            println!(
+                "{:<50} {:>16} -> {:<16} {:>9.4}{}",
+                rel,
+                JOINT_NAMES[c],
+                JOINT_NAMES[k],
+                worst,
+                if limb { "  (limb)" } else { "" }
+            );
+            if limb {
+                if worst > LIMB_BOUND_DEG {
+                    failures.push(format!("{rel}: limb {}->{} {worst:.3} deg > {LIMB_BOUND_DEG}", JOINT_NAMES[c], JOINT_NAMES[k]));
+                }
+            } else {
+                worst_other = worst_other.max(worst);
+                if worst > OTHER_BOUND_DEG {
+                    failures.push(format!("{rel}: {}->{} {worst:.3} deg > {OTHER_BOUND_DEG}", JOINT_NAMES[c], JOINT_NAMES[k]));
+                }
+            }
+        }
+    }
+    println!("limb bound {LIMB_BOUND_DEG} deg; other-segment bound {OTHER_BOUND_DEG} deg (worst measured {worst_other:.3} deg)");
+    assert!(failures.is_empty(), "segment directions off:\n{}", failures.join("\n"));
+}
+
+#[test]
+fn leading_frames_are_dropped_per_rig() {
+    let Some(root) = common::shared_data() else { return };
+    // (file, check on the dropped list)
+    type Check = fn(&[(usize, LeadingReason)]) -> bool;
+    let cases: [(&str, &str, Check); 7] = [
+        ("cmu/mb31/07_12", "exactly 2 (T-pose, all-zero)", |d| {
+            d.len() == 2 && d[0].1 == LeadingReason::TPose && d[1].1 == LeadingReason::AllZero
+        }),
+        ("cmu/mb31/09_10", "at least 5", |d| d.len() >= 5),
+        ("cmu/daz/07_01", "1 T-pose then 2..=4 ramp", |d| {
+            (3..=5).contains(&d.len()) && d[0].1 == LeadingReason::TPose && d[1..].iter().all(|(_, r)| *r == LeadingReason::Ramp)
+        }),
+        ("bandai/dataset-1/data/dataset-1_walk_normal_001", "none", |d| d.is_empty()),
+        ("humanoid/lafan1_human_bvh/walk4_subject1", "none", |d| d.is_empty()),
+        ("cmu/cc/02_01", "none", |d| d.is_empty()),
+        ("cmu/cc/07_05", "exactly 1", |d| d.len() == 1),
+    ];
+    let mut failures = Vec::new();
+    for (rel, want, check) in cases {
+        let bvh = Bvh::read(&root.join(format!("{rel}.bvh.gz"))).expect("read");
+        let profile = detect(&bvh).expect("detect");
+        let c = canonicalize_bvh(&bvh, profile, 30.0).expect("canonicalize");
+        let reasons: Vec<String> = c.dropped.iter().map(|(t, r)| format!("{t}:{r}")).collect();
+        let step = if c.motion.frames() > 1 {
+            wbwam_motion::rotation::norm(sub(c.motion.root_trans(1), c.motion.root_trans(0)))
+        } else {
+            0.0
+        };
+        println!("{rel}: dropped {} [{}], first root step {step:.4} m (want {want})", c.dropped.len(), reasons.join(", "));
+        if !check(&c.dropped) {
+            failures.push(format!("{rel}: dropped [{}], want {want}", reasons.join(", ")));
+        }
+        if !(step < 0.5) {
+            failures.push(format!("{rel}: first root step {step} m after dropping"));
+        }
+    }
+    assert!(failures.is_empty(), "leading frames:\n{}", failures.join("\n"));
+}
