@@ -455,7 +455,8 @@ mod tests {
         let (g, pos) = b.world(0);
         assert_eq!(pos[0], [1.0, 2.0, 3.0]);
         let end = add(pos[1], g[1].rotate([0.0, -10.0, 0.0]));
-        assert!((end[0] - 11.0).abs() < 1e-9 && (end[1] - (-8.0)).abs() < 1e-9);
+        // Channel angles are f32, so positions hold to f32 precision.
+        assert!((end[0] - 11.0).abs() < 1e-5 && (end[1] - (-8.0)).abs() < 1e-5);
     }
 
     #[test]
