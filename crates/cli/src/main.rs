@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use wbwam_corpus::build::{build, ShardSpec};
-use wbwam_corpus::config::{CaptureRule, CorpusConfig, Filters, Format, SourceConfig, TextSource};
+use wbwam_corpus::config::{CorpusConfig, Filters, SourceConfig};
 use wbwam_corpus::report::StatsTable;
 use wbwam_corpus::store::{merge_corpora, Corpus};
 use wbwam_motion::bvh::Bvh;
@@ -276,18 +276,10 @@ fn demo(out: &Path, clips: usize, seed: u64) -> Result<()> {
     let cfg = CorpusConfig {
         root: Some(bvh_dir.clone()),
         filters: Filters::default(),
-        sources: vec![SourceConfig {
-            name: "synthetic".into(),
-            paths: vec![bvh_dir.join("*.bvh").to_string_lossy().into_owned()],
-            format: Format::Bvh,
-            rig: Some(wbwam_motion::synthetic::SYNTH_RIG.into()),
-            mapping: None,
-            fps: None,
-            text: TextSource::Tsv,
-            text_path: Some(bvh_dir.join("texts.tsv")),
-            capture: CaptureRule::File,
-            weight: 1.0,
-        }],
+        sources: vec![SourceConfig::synthetic(
+            vec![bvh_dir.join("*.bvh").to_string_lossy().into_owned()],
+            Some(bvh_dir.join("texts.tsv")),
+        )],
     };
     let corpus_dir = out.join("corpus");
     build_corpus(&cfg, Path::new("<built-in synthetic>"), &corpus_dir, None)?;
@@ -444,18 +436,7 @@ fn bench(data: Option<PathBuf>, corpus: Option<PathBuf>, json: bool) -> Result<(
             let cfg = CorpusConfig {
                 root: None,
                 filters: Filters::default(),
-                sources: vec![SourceConfig {
-                    name: "synthetic".into(),
-                    paths: bvh.iter().map(|p| p.to_string_lossy().into_owned()).collect(),
-                    format: Format::Bvh,
-                    rig: Some(wbwam_motion::synthetic::SYNTH_RIG.into()),
-                    mapping: None,
-                    fps: None,
-                    text: TextSource::None,
-                    text_path: None,
-                    capture: CaptureRule::File,
-                    weight: 1.0,
-                }],
+                sources: vec![SourceConfig::synthetic(bvh.iter().map(|p| p.to_string_lossy().into_owned()).collect(), None)],
             };
             let dir = tmp.join("corpus");
             build(&cfg, Path::new("<bench>"), &dir, None, &|_, _| {})?;

@@ -148,6 +148,24 @@ fn one() -> f64 {
     1.0
 }
 
+impl SourceConfig {
+    /// The built-in procedural source (rig `wbwam-synth`): `paths` globs, texts from a `texts.tsv`.
+    pub fn synthetic(paths: Vec<String>, texts: Option<PathBuf>) -> SourceConfig {
+        SourceConfig {
+            name: "synthetic".into(),
+            paths,
+            format: Format::Bvh,
+            rig: Some(wbwam_motion::synthetic::SYNTH_RIG.into()),
+            mapping: None,
+            fps: None,
+            text: if texts.is_some() { TextSource::Tsv } else { TextSource::None },
+            text_path: texts,
+            capture: CaptureRule::File,
+            weight: 1.0,
+        }
+    }
+}
+
 /// A corpus build configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
