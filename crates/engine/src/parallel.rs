@@ -1,0 +1,63 @@
+//! Parallel helpers over rows of flat buffers (rayon).
+
+use rayon::prelude::*;
+
+/// Rows per rayon task: large enough that scheduling costs little against the row work.
+pub fn rows_per_task(rows: usize, row_len: usize) -> usize {
+    let per_task_floats = 16 * 1024;
+    (per_task_floats / row_len.max(1)).clamp(1, rows.max(1))
+}
+
+/// Fills a buffer in parallel.
+pub fn fill(v: &mut [f32], value: f32) {
+    v.par_chunks_mut(64 * 1024).for_each(|c| c.fill(value));
+}
+
+/// A raw pointer that may cross threads; each task writes a disjoint part (stated at each use).
+#[derive(Clone, Copy)]
+pub struct SyncPtr(pub *mut f32);
+// SAFETY: users only write disjoint regions from different threads.
+unsafe impl Send for SyncPtr {}
+// SAFETY: as above.
+unsafe impl Sync for SyncPtr {}
+
+impl SyncPtr {
+    /// The pointer (a method, so closures capture the whole `SyncPtr`, not its raw field).
+    pub fn ptr(&self) -> *mut f32 {
+        self.0
+    }
+
+    /// The mutable slice `[offset, offset + len)`.
+    ///
+    /// # Safety
+    /// The range must be in bounds and written by no other thread during the borrow.
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn slice(&self, offset: usize, len: usize) -> &mut [f32] {
+        std::slice::from_raw_parts_mut(self.0.add(offset), len)
+    }
+}
+
+/// Sums rows `(rows, dim)` into `out (dim)` (accumulating), in parallel with per-task partials.
+pub fn sum_rows_into(x: &[f32], rows: usize, dim: usize, out: &mut [f32]) {
+    let chunk = rows_per_task(rows, dim) * dim;
+    let partial = x[..rows * dim]
+        .par_chunks(chunk)
+        .map(|c| {
+            let mut acc = vec![0.0f32; dim];
+            for r in c.chunks_exact(dim) {
+                for (a, v) in acc.iter_mut().zip(r) {
+                    *a += v;
+                }
+            }
+            acc
+        })
+        .reduce(|| vec![0.0f32; dim], |mut a, b| {
+            for (x, y) in a.iter_mut().zip(&b) {
+                *x += y;
+            }
+            a
+        });
+    for (o, p) in out.iter_mut().zip(&partial) {
+        *o += p;
+    }
+}

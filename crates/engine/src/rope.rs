@@ -1,0 +1,81 @@
+//! 1-D rotary position embedding, rotate-half layout (as the reference and Wan2.2 use).
+//!
+//! For a head vector `x` of size `hd`: `x1 = x[..hd/2]`, `x2 = x[hd/2..]`, `freq_j = theta^(-2j/hd)`,
+//! angle `= pos * freq_j`, `out = [x1 cos - x2 sin, x2 cos + x1 sin]`.
+
+use rayon::prelude::*;
+
+/// cos/sin tables `(positions, hd/2)`, computed in f64 as the reference does.
+#[derive(Clone, Debug)]
+pub struct Rope {
+    /// Head width.
+    pub head_dim: usize,
+    /// Number of positions.
+    pub positions: usize,
+    cos: Vec<f32>,
+    sin: Vec<f32>,
+}
+
+impl Rope {
+    /// Tables for positions `0..positions`.
+    pub fn new(positions: usize, head_dim: usize, theta: f64) -> Rope {
+        let half = head_dim / 2;
+        let mut cos = Vec::with_capacity(positions * half);
+        let mut sin = Vec::with_capacity(positions * half);
+        for p in 0..positions {
+            for j in 0..half {
+                let ang = p as f64 * theta.powf(-(2.0 * j as f64) / head_dim as f64);
+                cos.push(ang.cos() as f32);
+                sin.push(ang.sin() as f32);
+            }
+        }
+        Rope { head_dim, positions, cos, sin }
+    }
+
+    /// Rotates `x (batch * positions, heads * hd)` in place; `inverse` rotates by minus the angle
+    /// (the backward pass, since the rotation is orthogonal).
+    pub fn apply(&self, x: &mut [f32], heads: usize, inverse: bool) {
+        let (hd, half, t) = (self.head_dim, self.head_dim / 2, self.positions);
+        let inner = heads * hd;
+        let sign = if inverse { -1.0f32 } else { 1.0 };
+        x.par_chunks_mut(inner).enumerate().for_each(|(row, xr)| {
+            let pos = row % t;
+            let (c, s) = (&self.cos[pos * half..(pos + 1) * half], &self.sin[pos * half..(pos + 1) * half]);
+            for h in xr.chunks_exact_mut(hd) {
+                let (x1, x2) = h.split_at_mut(half);
+                for j in 0..half {
+                    let (a, b) = (x1[j], x2[j]);
+                    let sn = sign * s[j];
+                    x1[j] = a * c[j] - b * sn;
+                    x2[j] = b * c[j] + a * sn;
+                }
+            }
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rotation_preserves_norm_and_inverts() {
+        let rope = Rope::new(5, 8, 10000.0);
+        let x0: Vec<f32> = (0..2 * 5 * 16).map(|i| ((i * 7 % 13) as f32 - 6.0) * 0.3).collect();
+        let mut x = x0.clone();
+        rope.apply(&mut x, 2, false);
+        for (a, b) in x.chunks(8).zip(x0.chunks(8)) {
+            let na: f32 = a.iter().map(|v| v * v).sum();
+            let nb: f32 = b.iter().map(|v| v * v).sum();
+            assert!((na - nb).abs() < 1e-4);
+        }
+        // position 0 is the identity; position 1, pair j=0 rotates by exactly 1 rad.
+        assert_eq!(&x[..16], &x0[..16]);
+        let (a, b) = (x0[16], x0[20]);
+        assert!((x[16] - (a * 1f32.cos() - b * 1f32.sin())).abs() < 1e-6);
+        rope.apply(&mut x, 2, true);
+        for (a, b) in x.iter().zip(&x0) {
+            assert!((a - b).abs() < 1e-5);
+        }
+    }
+}

@@ -1,0 +1,12 @@
+//! wbwam-models: the models of WholeBodyWAM, built on `wbwam-engine`.
+//!
+//! - [`dit`]: the Wan2.2-style DiT block (modulated self-attention, cross-attention to text,
+//!   modulated FFN), forward and backward, shared by every expert.
+//! - [`motion_expert`]: Stage I, the language-conditioned Motion Expert.
+//! - [`flow`]: flow matching (the time convention lives there, once).
+//! - [`init`]: seeded initialization matching PyTorch's defaults.
+
+pub mod dit;
+pub mod flow;
+pub mod init;
+pub mod motion_expert;
