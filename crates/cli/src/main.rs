@@ -17,6 +17,9 @@ use wbwam_motion::rotation::Quat;
 use wbwam_motion::source::{BvhSource, MotionSource, SmplSource};
 use wbwam_viz::{canonical_track, render_filmstrip, save_png, FilmstripOptions, Track, View};
 
+mod stage1_cmd;
+mod text_cmd;
+
 #[derive(Parser)]
 #[command(name = "wbwam", version, about = "WholeBodyWAM: a humanoid world-action model, in Rust.\n\nMotion of any source (BVH of any rig, SMPL-family npz) becomes the unified 63-D motion space\n(21 SMPL-X body joints as local axis-angle, root motion beside it), built into a versioned corpus.")]
 struct Cli {
@@ -26,8 +29,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// The main job on built-in data: generate the synthetic source, build a corpus, print its stats and a preview picture.
+    /// The main job on built-in data: synthetic source -> corpus -> text embeddings -> pretrain `tiny` -> MPJRE table.
     Demo {
+        /// Pretraining steps of the tiny Motion Expert.
+        #[arg(long, default_value_t = 1500)]
+        steps: u64,
         /// Output folder.
         #[arg(long, default_value = "wbwam-demo")]
         out: PathBuf,
@@ -44,6 +50,17 @@ enum Command {
     /// Build, merge and look at corpora.
     #[command(subcommand)]
     Corpus(CorpusCmd),
+    /// The frozen text encoder: fetch it, embed a corpus's texts, compare sentences.
+    #[command(subcommand)]
+    Text(text_cmd::TextCommand),
+    /// Stage I: pretrain the Motion Expert on a corpus (flow matching, AdamW, checkpoints, --resume).
+    Pretrain(stage1_cmd::PretrainArgs),
+    /// Evaluate checkpoints.
+    #[command(subcommand)]
+    Eval(stage1_cmd::EvalCmd),
+    /// Studies that train several runs.
+    #[command(subcommand)]
+    Study(stage1_cmd::StudyCmd),
     /// Write the built-in procedural (synthetic) motion source as BVH files.
     Synthetic {
         /// Output folder.
@@ -194,7 +211,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Demo { out, clips, seed } => demo(&out, clips, seed),
+        Command::Demo { out, clips, seed, steps } => demo(&out, clips, seed, steps),
         Command::Motion(MotionCmd::Convert { input, rig, fps, out }) => convert(&input, &rig, fps, &out),
         Command::Motion(MotionCmd::Preview { input, rig, out, columns }) => preview(&input, &rig, &out, columns),
         Command::Motion(MotionCmd::Rigs) => {
@@ -234,6 +251,10 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Bench { data, corpus, json } => bench(data, corpus, json),
+        Command::Text(cmd) => text_cmd::run(cmd),
+        Command::Pretrain(args) => stage1_cmd::pretrain_cmd(&args),
+        Command::Eval(cmd) => stage1_cmd::eval_cmd(&cmd),
+        Command::Study(cmd) => stage1_cmd::study_cmd(&cmd),
     }
 }
 
@@ -269,7 +290,7 @@ fn build_corpus(cfg: &CorpusConfig, config_path: &Path, out: &Path, shard: Optio
     Ok(())
 }
 
-fn demo(out: &Path, clips: usize, seed: u64) -> Result<()> {
+fn demo(out: &Path, clips: usize, seed: u64, steps: u64) -> Result<()> {
     let bvh_dir = out.join("synthetic-bvh");
     let files = wbwam_motion::synthetic::write_dataset(&bvh_dir, seed, clips, 6.0, 60.0)?;
     println!("synthetic source: {} procedural BVH clips (walk, reach, squat, wave; rig wbwam-synth, 60 fps) in {}", files.len(), bvh_dir.display());
@@ -286,7 +307,7 @@ fn demo(out: &Path, clips: usize, seed: u64) -> Result<()> {
     let png = out.join("preview.png");
     write_corpus_preview(&Corpus::open(&corpus_dir)?, &png, "synthetic corpus (procedural, not capture), 30 fps")?;
     println!("preview picture: {}", png.display());
-    Ok(())
+    stage1_cmd::demo_stage1(&corpus_dir, out, "tiny", steps)
 }
 
 fn load_any(input: &Path, rig: &RigArgs, fps: f64) -> Result<wbwam_motion::source::Loaded> {

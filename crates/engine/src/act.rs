@@ -1,109 +1,113 @@
 //! Activations and their derivatives: exact (erf) GELU, tanh GELU, SiLU.
 //!
 //! Backward functions take the forward input `x` and multiply the upstream gradient in place.
+//! The loops are branch-free over [`crate::simd`]'s math, compiled for AVX-512 where present,
+//! and split over the rayon pool only when the buffer is large enough to pay for it.
 
-use rayon::prelude::*;
-
-const CHUNK: usize = 16 * 1024;
-
-/// erf(x), through Numerical Recipes' erfc approximation (fractional error < 1.2e-7) in f64;
-/// std has no erf, and the exact GELU of the reference needs one well below f32 tolerance.
-#[inline]
-pub fn erf(x: f32) -> f32 {
-    let z = (x as f64).abs();
-    let t = 1.0 / (1.0 + 0.5 * z);
-    let ans = t
-        * (-z * z - 1.265_512_23
-            + t * (1.000_023_68
-                + t * (0.374_091_96
-                    + t * (0.096_784_18
-                        + t * (-0.186_288_06
-                            + t * (0.278_868_07
-                                + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77)))))))))
-            .exp();
-    let r = 1.0 - ans;
-    (if x >= 0.0 { r } else { -r }) as f32
-}
+use crate::parallel::for_each_chunk;
+use crate::simd::{erf, exp, multiversion, tanh};
 
 const SQRT_2_OVER_PI: f32 = 0.797_884_6;
 const INV_SQRT_2: f32 = std::f32::consts::FRAC_1_SQRT_2;
 const INV_SQRT_2PI: f32 = 0.398_942_3;
 
-/// Exact GELU `x * Phi(x)`, out of place.
-pub fn gelu_erf_forward(x: &[f32], y: &mut [f32]) {
-    y.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(y, x)| {
+multiversion! {
+    fn gelu_erf_forward_chunk(x: &[f32], y: &mut [f32]) {
         for (y, &x) in y.iter_mut().zip(x) {
             *y = 0.5 * x * (1.0 + erf(x * INV_SQRT_2));
         }
-    });
+    }
+}
+
+multiversion! {
+    fn gelu_erf_backward_chunk(x: &[f32], d: &mut [f32]) {
+        for (d, &x) in d.iter_mut().zip(x) {
+            let cdf = 0.5 * (1.0 + erf(x * INV_SQRT_2));
+            let pdf = INV_SQRT_2PI * exp(-0.5 * x * x);
+            *d *= cdf + x * pdf;
+        }
+    }
+}
+
+multiversion! {
+    fn gelu_tanh_forward_chunk(x: &[f32], y: &mut [f32]) {
+        for (y, &x) in y.iter_mut().zip(x) {
+            let u = SQRT_2_OVER_PI * (x + 0.044_715 * x * x * x);
+            *y = 0.5 * x * (1.0 + tanh(u));
+        }
+    }
+}
+
+multiversion! {
+    fn gelu_tanh_backward_chunk(x: &[f32], d: &mut [f32]) {
+        for (d, &x) in d.iter_mut().zip(x) {
+            let u = SQRT_2_OVER_PI * (x + 0.044_715 * x * x * x);
+            let t = tanh(u);
+            let du = SQRT_2_OVER_PI * (1.0 + 3.0 * 0.044_715 * x * x);
+            *d *= 0.5 * (1.0 + t) + 0.5 * x * (1.0 - t * t) * du;
+        }
+    }
+}
+
+multiversion! {
+    fn silu_forward_chunk(x: &[f32], y: &mut [f32]) {
+        for (y, &x) in y.iter_mut().zip(x) {
+            *y = x / (1.0 + exp(-x));
+        }
+    }
+}
+
+multiversion! {
+    fn silu_backward_chunk(x: &[f32], d: &mut [f32]) {
+        for (d, &x) in d.iter_mut().zip(x) {
+            let s = 1.0 / (1.0 + exp(-x));
+            *d *= s * (1.0 + x * (1.0 - s));
+        }
+    }
+}
+
+/// Exact GELU `x * Phi(x)`, out of place.
+pub fn gelu_erf_forward(x: &[f32], y: &mut [f32]) {
+    for_each_chunk(x, y, gelu_erf_forward_chunk);
 }
 
 /// `dy *= GELU'(x)` for the exact GELU.
 pub fn gelu_erf_backward(x: &[f32], dy: &mut [f32]) {
-    dy.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(d, x)| {
-        for (d, &x) in d.iter_mut().zip(x) {
-            let cdf = 0.5 * (1.0 + erf(x * INV_SQRT_2));
-            let pdf = INV_SQRT_2PI * (-0.5 * x * x).exp();
-            *d *= cdf + x * pdf;
-        }
-    });
-}
-
-/// tanh(x) by the exponential form with clamping; matches `f32::tanh` to a few ulp and vectorizes.
-#[inline]
-fn fast_tanh(x: f32) -> f32 {
-    let x = x.clamp(-9.0, 9.0);
-    let e = (2.0 * x).exp();
-    (e - 1.0) / (e + 1.0)
+    for_each_chunk(x, dy, gelu_erf_backward_chunk);
 }
 
 /// GELU with the tanh approximation (PyTorch `approximate="tanh"`), out of place.
 pub fn gelu_tanh_forward(x: &[f32], y: &mut [f32]) {
-    y.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(y, x)| {
-        for (y, &x) in y.iter_mut().zip(x) {
-            let u = SQRT_2_OVER_PI * (x + 0.044_715 * x * x * x);
-            *y = 0.5 * x * (1.0 + fast_tanh(u));
-        }
-    });
+    for_each_chunk(x, y, gelu_tanh_forward_chunk);
 }
 
 /// `dy *= GELU_tanh'(x)`.
 pub fn gelu_tanh_backward(x: &[f32], dy: &mut [f32]) {
-    dy.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(d, x)| {
-        for (d, &x) in d.iter_mut().zip(x) {
-            let u = SQRT_2_OVER_PI * (x + 0.044_715 * x * x * x);
-            let t = fast_tanh(u);
-            let du = SQRT_2_OVER_PI * (1.0 + 3.0 * 0.044_715 * x * x);
-            *d *= 0.5 * (1.0 + t) + 0.5 * x * (1.0 - t * t) * du;
-        }
-    });
+    for_each_chunk(x, dy, gelu_tanh_backward_chunk);
 }
 
 /// SiLU `x * sigmoid(x)`, out of place.
 pub fn silu_forward(x: &[f32], y: &mut [f32]) {
-    for (y, &x) in y.iter_mut().zip(x) {
-        *y = x / (1.0 + (-x).exp());
-    }
+    for_each_chunk(x, y, silu_forward_chunk);
 }
 
 /// `dy *= SiLU'(x)`.
 pub fn silu_backward(x: &[f32], dy: &mut [f32]) {
-    for (d, &x) in dy.iter_mut().zip(x) {
-        let s = 1.0 / (1.0 + (-x).exp());
-        *d *= s * (1.0 + x * (1.0 - s));
-    }
+    for_each_chunk(x, dy, silu_backward_chunk);
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn erf_golden_values() {
-        // erf values from tables (Abramowitz & Stegun, table 7.1).
-        for (x, want) in [(0.0f32, 0.0f32), (0.5, 0.520_499_9), (1.0, 0.842_700_8), (2.0, 0.995_322_3), (-1.5, -0.966_105_1)] {
-            assert!((erf(x) - want).abs() < 2e-7, "erf({x}) = {} vs {want}", erf(x));
+    /// erf by its Maclaurin series in f64 (accurate to ~1e-13 for |x| <= 3).
+    fn erf_f64(x: f64) -> f64 {
+        let (mut term, mut sum, x2) = (x, x, x * x);
+        for n in 1..200 {
+            term *= -x2 / n as f64;
+            sum += term / (2 * n + 1) as f64;
         }
+        sum * 2.0 / std::f64::consts::PI.sqrt()
     }
 
     #[test]
@@ -133,6 +137,13 @@ mod tests {
         for (&x, &y) in xs.iter().zip(&y) {
             let want = 0.5 * x * (1.0 + (SQRT_2_OVER_PI * (x + 0.044_715 * x * x * x)).tanh());
             assert!((y - want).abs() < 1e-6);
+        }
+        // Exact GELU against the closed form with an f64 erf.
+        let mut y = vec![0.0f32; xs.len()];
+        gelu_erf_forward(&xs, &mut y);
+        for (&x, &y) in xs.iter().zip(&y) {
+            let want = 0.5 * x as f64 * (1.0 + erf_f64(x as f64 * std::f64::consts::FRAC_1_SQRT_2));
+            assert!((y as f64 - want).abs() < 1e-6, "gelu_erf({x}) = {y} vs {want}");
         }
     }
 }

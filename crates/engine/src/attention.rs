@@ -3,11 +3,18 @@
 //! Layout: q `(batch, tq, heads * hd)`, k and v `(batch, tk, heads * hd)`, head `h` in channels
 //! `h*hd .. (h+1)*hd` (no transposes: the per-head products read strided views). The attention
 //! probabilities `p (batch, heads, tq, tk)` are kept for the backward pass.
+//!
+//! The blocks are tiny (48 x 64 per head), where `gemm`'s dispatch and packing cost more than
+//! the arithmetic, so the per-head products use the engine's small kernels
+//! ([`matmul_nt_strided`], [`matmul_nn_strided`]) and the softmax is vectorized.
+
+use std::cell::RefCell;
 
 use rayon::prelude::*;
 
-use crate::matmul::{matmul_strided, Strides};
+use crate::matmul::{matmul_nn_strided, matmul_nt_strided, Strides};
 use crate::parallel::SyncPtr;
+use crate::simd::{self, exp, multiversion};
 
 /// Sizes of one attention call.
 #[derive(Clone, Copy, Debug)]
@@ -30,54 +37,69 @@ impl AttentionShape {
     }
 }
 
-/// Row stride `inner`, column stride 1: one head of one sample as a `(tokens, hd)` matrix.
-fn head_view(inner: usize) -> Strides {
-    Strides { row: inner as isize, col: 1 }
+thread_local! {
+    /// Each pool thread's `dP`/`dS` block for [`attention_backward`], grown once and reused, so
+    /// the backward allocates nothing per call.
+    static DS_SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
-/// Transposed head view `(hd, tokens)`.
-fn head_view_t(inner: usize) -> Strides {
-    Strides { row: 1, col: inner as isize }
+multiversion! {
+    /// `s (tq, tk) <- softmax(scale * s)` per row, masked keys (`mask[j]` false) at exactly 0.
+    /// Each pass is a separate loop so that it vectorizes (the reductions through the lane
+    /// helpers of [`crate::simd`]).
+    fn softmax_rows(s: &mut [f32], tk: usize, scale: f32, mask: Option<&[bool]>) {
+        for row in s.chunks_exact_mut(tk) {
+            match mask {
+                Some(m) => row.iter_mut().zip(m).for_each(|(x, &keep)| *x = if keep { *x * scale } else { f32::NEG_INFINITY }),
+                None => row.iter_mut().for_each(|x| *x *= scale),
+            }
+            let max = simd::max(row);
+            // exp(-inf) is 0: the masked keys drop out.
+            row.iter_mut().for_each(|x| *x = exp(*x - max));
+            let inv = 1.0 / simd::sum(row);
+            row.iter_mut().for_each(|x| *x *= inv);
+        }
+    }
+}
+
+multiversion! {
+    /// `ds <- scale * P * (dP - rowsum(dP * P))`: the softmax backward, `ds` holding dP on entry.
+    fn softmax_backward_rows(ds: &mut [f32], p: &[f32], tk: usize, scale: f32) {
+        for (dr, pr) in ds.chunks_exact_mut(tk).zip(p.chunks_exact(tk)) {
+            let dot = simd::dot(dr, pr);
+            for (d, &pv) in dr.iter_mut().zip(pr) {
+                *d = pv * (*d - dot) * scale;
+            }
+        }
+    }
 }
 
 /// `o = softmax(q k^T / sqrt(hd) + mask) v`; `key_mask (batch, tk)` is true for real keys.
 /// Every sample must have at least one real key.
+///
+/// One rayon task per (sample, head); the scores come from the dot-product kernel (q and k are
+/// both read along the head's channels), `P v` from the broadcast kernel.
 pub fn attention_forward(s: AttentionShape, q: &[f32], k: &[f32], v: &[f32], key_mask: Option<&[bool]>, p: &mut [f32], o: &mut [f32]) {
     let inner = s.inner();
     let scale = 1.0 / (s.head_dim as f32).sqrt();
     assert!(q.len() >= s.batch * s.tq * inner && k.len() >= s.batch * s.tk * inner && v.len() >= s.batch * s.tk * inner);
     assert!(p.len() >= s.batch * s.heads * s.tq * s.tk && o.len() >= s.batch * s.tq * inner);
+    assert!(key_mask.map_or(true, |m| m.len() >= s.batch * s.tk));
     let (pp, op) = (SyncPtr(p.as_mut_ptr()), SyncPtr(o.as_mut_ptr()));
     (0..s.batch * s.heads).into_par_iter().for_each(|bh| {
         let (b, h) = (bh / s.heads, bh % s.heads);
         let qb = b * s.tq * inner + h * s.head_dim;
         let kb = b * s.tk * inner + h * s.head_dim;
-        // SAFETY: task (b, h) writes only its own p block and the head-h columns of sample b in o.
+        // SAFETY: task (b, h) writes only its own p block and the head-h columns of sample b in
+        // o; the asserts bound every read.
         let pbh = unsafe { pp.slice(bh * s.tq * s.tk, s.tq * s.tk) };
         unsafe {
-            matmul_strided(s.tq, s.head_dim, s.tk, q.as_ptr().add(qb), head_view(inner), k.as_ptr().add(kb), head_view_t(inner), pbh.as_mut_ptr(), s.tk, 0.0, 1);
+            matmul_nt_strided(s.tq, s.head_dim, s.tk, q.as_ptr().add(qb), inner, k.as_ptr().add(kb), inner, pbh.as_mut_ptr(), s.tk, false);
         }
-        let mask = key_mask.map(|m| &m[b * s.tk..(b + 1) * s.tk]);
-        for row in pbh.chunks_exact_mut(s.tk) {
-            let mut max = f32::NEG_INFINITY;
-            for (j, x) in row.iter_mut().enumerate() {
-                if mask.is_some_and(|m| !m[j]) {
-                    *x = f32::NEG_INFINITY;
-                } else {
-                    *x *= scale;
-                    max = max.max(*x);
-                }
-            }
-            let mut sum = 0.0f32;
-            for x in row.iter_mut() {
-                *x = (*x - max).exp();
-                sum += *x;
-            }
-            let inv = 1.0 / sum;
-            row.iter_mut().for_each(|x| *x *= inv);
-        }
+        softmax_rows(pbh, s.tk, scale, key_mask.map(|m| &m[b * s.tk..(b + 1) * s.tk]));
         unsafe {
-            matmul_strided(s.tq, s.tk, s.head_dim, pbh.as_ptr(), Strides { row: s.tk as isize, col: 1 }, v.as_ptr().add(kb), head_view(inner), op.ptr().add(qb), inner, 0.0, 1);
+            let pview = Strides { row: s.tk as isize, col: 1 };
+            matmul_nn_strided(s.tq, s.tk, s.head_dim, pbh.as_ptr(), pview, v.as_ptr().add(kb), inner, op.ptr().add(qb), inner, false);
         }
     });
 }
@@ -87,38 +109,34 @@ pub fn attention_forward(s: AttentionShape, q: &[f32], k: &[f32], v: &[f32], key
 pub fn attention_backward(s: AttentionShape, q: &[f32], k: &[f32], v: &[f32], p: &[f32], d_o: &[f32], dq: &mut [f32], dk: &mut [f32], dv: &mut [f32]) {
     let inner = s.inner();
     let scale = 1.0 / (s.head_dim as f32).sqrt();
+    assert!(q.len() >= s.batch * s.tq * inner && k.len() >= s.batch * s.tk * inner && v.len() >= s.batch * s.tk * inner);
+    assert!(p.len() >= s.batch * s.heads * s.tq * s.tk && d_o.len() >= s.batch * s.tq * inner);
     assert!(dq.len() >= s.batch * s.tq * inner && dk.len() >= s.batch * s.tk * inner && dv.len() >= s.batch * s.tk * inner);
     let (dqp, dkp, dvp) = (SyncPtr(dq.as_mut_ptr()), SyncPtr(dk.as_mut_ptr()), SyncPtr(dv.as_mut_ptr()));
-    (0..s.batch * s.heads).into_par_iter().for_each_init(
-        || vec![0.0f32; s.tq * s.tk],
-        |ds, bh| {
-            let (b, h) = (bh / s.heads, bh % s.heads);
-            let qb = b * s.tq * inner + h * s.head_dim;
-            let kb = b * s.tk * inner + h * s.head_dim;
-            let pbh = &p[bh * s.tq * s.tk..(bh + 1) * s.tq * s.tk];
-            let pview = Strides { row: s.tk as isize, col: 1 };
-            let pview_t = Strides { row: 1, col: s.tk as isize };
-            // SAFETY: all pointers stay in the (b, h) blocks; task (b, h) writes only head-h
-            // columns of sample b in dq, dk, dv.
+    (0..s.batch * s.heads).into_par_iter().for_each(|bh| {
+        let (b, h) = (bh / s.heads, bh % s.heads);
+        let qb = b * s.tq * inner + h * s.head_dim;
+        let kb = b * s.tk * inner + h * s.head_dim;
+        let pbh = &p[bh * s.tq * s.tk..(bh + 1) * s.tq * s.tk];
+        // (row, col) strides of P (tq, tk) read as is and transposed.
+        let (pview, pview_t) = (Strides { row: s.tk as isize, col: 1 }, Strides { row: 1, col: s.tk as isize });
+        DS_SCRATCH.with_borrow_mut(|ds| {
+            ds.resize(s.tq * s.tk, 0.0);
+            // SAFETY: all pointers stay in the (b, h) blocks (asserted lengths); task (b, h)
+            // writes only head-h columns of sample b in dq, dk, dv, and its thread's scratch.
             unsafe {
                 // dP = dO V^T  (tq, tk)
-                matmul_strided(s.tq, s.head_dim, s.tk, d_o.as_ptr().add(qb), head_view(inner), v.as_ptr().add(kb), head_view_t(inner), ds.as_mut_ptr(), s.tk, 0.0, 1);
+                matmul_nt_strided(s.tq, s.head_dim, s.tk, d_o.as_ptr().add(qb), inner, v.as_ptr().add(kb), inner, ds.as_mut_ptr(), s.tk, false);
             }
-            // dS = P * (dP - rowsum(dP * P)), times the score scale.
-            for (dr, pr) in ds.chunks_exact_mut(s.tk).zip(pbh.chunks_exact(s.tk)) {
-                let dot: f32 = dr.iter().zip(pr).map(|(a, b)| a * b).sum();
-                for (d, &pv) in dr.iter_mut().zip(pr) {
-                    *d = pv * (*d - dot) * scale;
-                }
-            }
+            softmax_backward_rows(ds, pbh, s.tk, scale);
             unsafe {
                 // dQ = dS K (tq, hd); dK = dS^T Q (tk, hd); dV = P^T dO (tk, hd)
-                matmul_strided(s.tq, s.tk, s.head_dim, ds.as_ptr(), pview, k.as_ptr().add(kb), head_view(inner), dqp.ptr().add(qb), inner, 0.0, 1);
-                matmul_strided(s.tk, s.tq, s.head_dim, ds.as_ptr(), pview_t, q.as_ptr().add(qb), head_view(inner), dkp.ptr().add(kb), inner, 0.0, 1);
-                matmul_strided(s.tk, s.tq, s.head_dim, pbh.as_ptr(), pview_t, d_o.as_ptr().add(qb), head_view(inner), dvp.ptr().add(kb), inner, 0.0, 1);
+                matmul_nn_strided(s.tq, s.tk, s.head_dim, ds.as_ptr(), pview, k.as_ptr().add(kb), inner, dqp.ptr().add(qb), inner, false);
+                matmul_nn_strided(s.tk, s.tq, s.head_dim, ds.as_ptr(), pview_t, q.as_ptr().add(qb), inner, dkp.ptr().add(kb), inner, false);
+                matmul_nn_strided(s.tk, s.tq, s.head_dim, pbh.as_ptr(), pview_t, d_o.as_ptr().add(qb), inner, dvp.ptr().add(kb), inner, false);
             }
-        },
-    );
+        });
+    });
 }
 
 #[cfg(test)]

@@ -1,8 +1,6 @@
 //! `Linear`: y = x W^T + b with W stored `(out, in)` as PyTorch stores it.
 
-use rayon::prelude::*;
-
-use crate::matmul::{matmul, pool_threads, Layout};
+use crate::matmul::{matmul, matmul_nt, pool_threads, Layout};
 use crate::params::{Grads, ParamId, ParamStore, ParamValues};
 use crate::parallel::sum_rows_into;
 
@@ -27,12 +25,10 @@ impl Linear {
         Linear { weight, bias, d_in, d_out }
     }
 
-    /// `y (n, out) = x (n, in) W^T + b`.
+    /// `y (n, out) = x (n, in) W^T + b` (the bias is fused into the product for few rows).
     pub fn forward(&self, p: ParamValues<'_>, x: &[f32], n: usize, y: &mut [f32]) {
         let (w, b) = (p.get(self.weight), p.get(self.bias));
-        let y = &mut y[..n * self.d_out];
-        y.par_chunks_mut(self.d_out).for_each(|row| row.copy_from_slice(b));
-        matmul(n, self.d_in, self.d_out, x, Layout::Plain, w, Layout::Transposed, y, 1.0, pool_threads());
+        matmul_nt(n, self.d_in, self.d_out, x, w, Some(b), y, false, pool_threads());
     }
 
     /// Accumulates dW += dy^T x and db += sum dy; writes (or adds, with `dx_accumulate`) dx = dy W.

@@ -8,6 +8,25 @@ pub fn rows_per_task(rows: usize, row_len: usize) -> usize {
     (per_task_floats / row_len.max(1)).clamp(1, rows.max(1))
 }
 
+/// Floats below which an elementwise pass stays on the calling thread: a rayon fork-join costs
+/// a few microseconds, about the time to stream this many floats through a fused loop.
+pub const PAR_MIN: usize = 32 * 1024;
+
+/// Floats per rayon task of an elementwise pass.
+const CHUNK: usize = 16 * 1024;
+
+/// Runs `f` on matching chunks of `x` and `y` (up to the shorter length), in parallel when the
+/// buffers are at least [`PAR_MIN`] long.
+pub fn for_each_chunk(x: &[f32], y: &mut [f32], f: impl Fn(&[f32], &mut [f32]) + Sync) {
+    let n = x.len().min(y.len());
+    let (x, y) = (&x[..n], &mut y[..n]);
+    if n < PAR_MIN {
+        f(x, y);
+    } else {
+        y.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(y, x)| f(x, y));
+    }
+}
+
 /// Fills a buffer in parallel.
 pub fn fill(v: &mut [f32], value: f32) {
     v.par_chunks_mut(64 * 1024).for_each(|c| c.fill(value));

@@ -3,7 +3,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// A seeded generator for initialization and noise.
+/// A seeded generator for initialization, flow times and noise.
 pub struct InitRng(ChaCha8Rng);
 
 impl InitRng {
@@ -15,6 +15,16 @@ impl InitRng {
     /// Fills with U(-bound, bound) (PyTorch's Linear default has bound 1/sqrt(fan_in)).
     pub fn uniform(&mut self, out: &mut [f32], bound: f32) {
         out.iter_mut().for_each(|v| *v = self.0.gen_range(-bound..bound));
+    }
+
+    /// One draw from U(0, 1).
+    pub fn unit(&mut self) -> f32 {
+        self.0.gen::<f32>()
+    }
+
+    /// One draw from `0..n`.
+    pub fn below(&mut self, n: u32) -> u32 {
+        self.0.gen_range(0..n.max(1))
     }
 
     /// Fills with N(0, std^2), by Box-Muller.

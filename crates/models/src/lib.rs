@@ -4,8 +4,10 @@
 //!   modulated FFN), forward and backward, shared by every expert.
 //! - [`motion_expert`]: Stage I, the language-conditioned Motion Expert.
 //! - [`flow`]: flow matching (the time convention lives there, once).
+//! - [`bench`]: train-step and sampling benchmarks on the PyTorch reference's protocol.
 //! - [`init`]: seeded initialization matching PyTorch's defaults.
 
+pub mod bench;
 pub mod dit;
 pub mod flow;
 pub mod init;

@@ -53,6 +53,37 @@ pub struct BvhJoint {
     pub position_channels: [Option<usize>; 3],
 }
 
+impl BvhJoint {
+    /// The joint's three rotation channels in file order, as (index within a motion line, axis);
+    /// `None` unless it has exactly three (the parser allows only zero or three). Resolve this once
+    /// per file and pass it to [`euler_rotation`] per frame.
+    pub fn rotation_channels(&self) -> Option<[(usize, Axis); 3]> {
+        self.rotation_order?;
+        let mut out = [(0, Axis::X); 3];
+        let mut k = 0;
+        for (c, ch) in self.channels.iter().enumerate() {
+            if let Channel::Rotation(axis) = ch {
+                *out.get_mut(k)? = (self.channel_start + c, *axis);
+                k += 1;
+            }
+        }
+        (k == 3).then_some(out)
+    }
+}
+
+/// The rotation of three Euler channels of a motion line (degrees), composed in file order.
+pub fn euler_rotation(frame: &[f32], channels: &[(usize, Axis); 3]) -> Quat {
+    // Half-angle sines and cosines in f32: the values are f32 degrees already, and this is the hot
+    // loop of canonicalization (three per joint and frame). All three come first so that no partial
+    // product has to survive a libm call.
+    let sc = channels.map(|(c, _)| (0.5 * frame[c].to_radians()).sin_cos());
+    let mut q = Quat::IDENTITY;
+    for (&(_, axis), (s, c)) in channels.iter().zip(sc) {
+        q = q.mul_axis(axis, s as f64, c as f64);
+    }
+    q
+}
+
 /// A parsed BVH file.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Bvh {
@@ -95,26 +126,7 @@ impl Bvh {
 
     /// Local rotation of joint `j` in frame `t` (identity if the joint has no rotation channels).
     pub fn local_rotation(&self, j: usize, frame: &[f32]) -> Quat {
-        let joint = &self.joints[j];
-        if joint.rotation_order.is_none() {
-            return Quat::IDENTITY;
-        }
-        let mut q = Quat::IDENTITY;
-        for (c, ch) in joint.channels.iter().enumerate() {
-            if let Channel::Rotation(axis) = ch {
-                // Half-angle sine and cosine in f32: the values are f32 degrees already, and this is
-                // the hot loop of canonicalization (three per joint and frame).
-                let (s, co) = (0.5 * frame[joint.channel_start + c].to_radians()).sin_cos();
-                let (s, co) = (s as f64, co as f64);
-                let r = match axis {
-                    Axis::X => Quat { w: co, x: s, y: 0.0, z: 0.0 },
-                    Axis::Y => Quat { w: co, x: 0.0, y: s, z: 0.0 },
-                    Axis::Z => Quat { w: co, x: 0.0, y: 0.0, z: s },
-                };
-                q = q * r;
-            }
-        }
-        q
+        self.joints[j].rotation_channels().map_or(Quat::IDENTITY, |r| euler_rotation(frame, &r))
     }
 
     /// Local translation of joint `j` in frame `t`: its position channels where present, else OFFSET.

@@ -30,8 +30,9 @@
 //! Leading non-motion frames (an inserted T-pose, all-zero or frozen frames after it, the ramp out of
 //! the T-pose some converters add) are detected per file and dropped; see [`leading_non_motion`].
 
-use crate::bvh::Bvh;
-use crate::motion::{CanonicalMotion, CANONICAL_FPS};
+use crate::bvh::{euler_rotation, Bvh};
+pub use crate::motion::CanonicalFrame;
+use crate::motion::{resample_steps, resampled_frames, CanonicalMotion, FramePair, CANONICAL_FPS};
 use crate::rig::{RigError, RigProfile};
 use crate::rotation::{add, dot, norm, normalized, scale, sub, Axis, Quat, Vec3};
 use crate::skeleton::{rest_offsets, segment_child, JOINT_NAMES, NUM_SKELETON_JOINTS, PARENTS};
@@ -57,19 +58,20 @@ pub struct Canonicalizer {
     map: [Option<usize>; NUM_SKELETON_JOINTS],
     rest_inv: [Quat; NUM_SKELETON_JOINTS],
     world: Quat,
-    /// Source joints whose global rotation is needed (ancestors of mapped joints).
-    needed: Vec<bool>,
+    /// Source joints whose global rotation is needed (mapped joints and their ancestors), in file
+    /// order so parents come first.
+    chain: Vec<ChainJoint>,
     /// Source joints from the root down to the pelvis, whose positions give the root translation.
     root_chain: Vec<usize>,
 }
 
-/// One frame on the canonical skeleton.
-#[derive(Clone, Copy, Debug)]
-pub struct CanonicalFrame {
-    /// `local[0]` is the root orientation, `local[c]` the local rotation of canonical joint c.
-    pub local: [Quat; NUM_SKELETON_JOINTS],
-    /// Pelvis position, meters.
-    pub trans: Vec3,
+/// A source joint in [`Canonicalizer`]'s per-frame chain, its channels resolved once per file so the
+/// per-frame loop neither walks channel lists nor skips unneeded joints.
+#[derive(Clone, Debug)]
+struct ChainJoint {
+    joint: usize,
+    parent: Option<usize>,
+    rotation: Option<[(usize, Axis); 3]>,
 }
 
 /// The result of converting a whole file.
@@ -196,6 +198,10 @@ impl Canonicalizer {
                 k = bvh.joints[j].parent;
             }
         }
+        let chain = (0..bvh.joints.len())
+            .filter(|&j| needed[j])
+            .map(|j| ChainJoint { joint: j, parent: bvh.joints[j].parent, rotation: bvh.joints[j].rotation_channels() })
+            .collect();
         let pelvis = map[0].ok_or_else(|| invalid("the pelvis is not mapped".into()))?;
         let mut root_chain = vec![pelvis];
         while let Some(p) = bvh.joints[*root_chain.last().unwrap_or(&pelvis)].parent {
@@ -211,7 +217,7 @@ impl Canonicalizer {
             Axis::Z => Quat::from_axis_angle([-std::f64::consts::FRAC_PI_2, 0.0, 0.0]),
             _ => Quat::IDENTITY,
         };
-        Ok(Canonicalizer { profile, units_to_m, units_source, map, rest_inv, world, needed, root_chain })
+        Ok(Canonicalizer { profile, units_to_m, units_source, map, rest_inv, world, chain, root_chain })
     }
 
     /// Source joint index mapped to each canonical joint.
@@ -221,15 +227,13 @@ impl Canonicalizer {
 
     /// Convert one frame of channel values. `global` is scratch space of the hierarchy's size.
     pub fn frame(&self, bvh: &Bvh, values: &[f32], global: &mut [Quat]) -> CanonicalFrame {
-        for (j, joint) in bvh.joints.iter().enumerate() {
-            if !self.needed[j] {
-                continue;
-            }
-            let local = bvh.local_rotation(j, values);
-            global[j] = match joint.parent {
-                Some(p) => global[p] * local,
-                None => self.world * local,
+        for c in &self.chain {
+            let parent = match c.parent {
+                Some(p) => global[p],
+                None => self.world,
             };
+            // A joint without rotation channels takes its parent's rotation (skipping `* identity`).
+            global[c.joint] = c.rotation.map_or(parent, |r| parent * euler_rotation(values, &r));
         }
         let mut trans = [0.0; 3];
         for (k, &j) in self.root_chain.iter().enumerate() {
@@ -252,18 +256,18 @@ impl Canonicalizer {
 
     /// Convert every frame at the source's own rate.
     pub fn run(&self, bvh: &Bvh) -> CanonicalMotion {
-        let n = bvh.frames();
         let mut global = vec![Quat::IDENTITY; bvh.joints.len()];
-        let mut root = Vec::with_capacity(n);
-        let mut local = Vec::with_capacity(n);
-        let mut trans = Vec::with_capacity(n);
-        for t in 0..n {
-            let f = self.frame(bvh, bvh.frame(t), &mut global);
-            root.push(f.local[0]);
-            local.push(f.local);
-            trans.push(f.trans);
+        let mut out = CanonicalMotion::with_capacity(bvh.fps(), bvh.frames());
+        for t in 0..bvh.frames() {
+            out.push_frame(&self.frame(bvh, bvh.frame(t), &mut global));
         }
-        CanonicalMotion::from_quats(bvh.fps(), &root, &local, &trans)
+        out
+    }
+
+    /// A maker of frame `t` for [`FramePair`], with its own scratch space.
+    fn frames<'a>(&'a self, bvh: &'a Bvh) -> FramePair<impl FnMut(usize) -> CanonicalFrame + 'a> {
+        let mut global = vec![Quat::IDENTITY; bvh.joints.len()];
+        FramePair::new(move |t| self.frame(bvh, bvh.frame(t), &mut global))
     }
 }
 
@@ -341,23 +345,29 @@ impl Default for LeadingThresholds {
     }
 }
 
-/// Detect leading non-motion frames of a canonicalized file at its source rate. Frames are dropped
-/// while they are all-zero or a T-pose; once such a frame was seen, also while frozen (equal to the
-/// next frame) or ramping (a joint turning faster than the ramp threshold towards the next frame).
-pub fn leading_non_motion(bvh: &Bvh, motion: &CanonicalMotion, th: &LeadingThresholds) -> Vec<(usize, LeadingReason)> {
-    let n = motion.frames();
-    let max = ((th.max_seconds * motion.fps) as usize).min(n.saturating_sub(1));
-    let per_30 = motion.fps / CANONICAL_FPS;
+/// Detect leading non-motion frames of a file at its source rate, reading canonical frames from
+/// `frames`. Frames are dropped while they are all-zero or a T-pose; once such a frame was seen,
+/// also while frozen (equal to the next frame) or ramping (a joint turning faster than the ramp
+/// threshold towards the next frame).
+pub fn leading_non_motion<F: FnMut(usize) -> CanonicalFrame>(
+    bvh: &Bvh,
+    frames: &mut FramePair<F>,
+    th: &LeadingThresholds,
+) -> Vec<(usize, LeadingReason)> {
+    let n = bvh.frames();
+    let max = ((th.max_seconds * bvh.fps()) as usize).min(n.saturating_sub(1));
+    let per_30 = bvh.fps() / CANONICAL_FPS;
     let mut out = Vec::new();
     let mut seen = false;
     for t in 0..max {
+        let (f0, f1) = frames.get(t, t + 1);
         let reason = if bvh.frame(t).iter().all(|v| *v == 0.0) {
             Some(LeadingReason::AllZero)
-        } else if is_tpose(motion, t, th.tpose_deg) {
+        } else if is_tpose(f0, th.tpose_deg) {
             Some(LeadingReason::TPose)
         } else if seen && bvh.frame(t) == bvh.frame(t + 1) {
             Some(LeadingReason::Frozen)
-        } else if seen && max_joint_step_deg(motion, t) * per_30 > th.ramp_deg_per_frame {
+        } else if seen && max_step_deg(f0.local[1..].iter().zip(&f1.local[1..])) * per_30 > th.ramp_deg_per_frame {
             Some(LeadingReason::Ramp)
         } else {
             None
@@ -375,14 +385,20 @@ pub fn leading_non_motion(bvh: &Bvh, motion: &CanonicalMotion, th: &LeadingThres
 
 /// Largest joint rotation (degrees) between frames `t` and `t + 1`, over the 21 joints.
 pub fn max_joint_step_deg(m: &CanonicalMotion, t: usize) -> f64 {
-    (0..crate::skeleton::NUM_JOINTS).map(|j| m.joint_quat(t, j).angle_to(m.joint_quat(t + 1, j))).fold(0.0, f64::max).to_degrees()
+    let q = |t| (0..crate::skeleton::NUM_JOINTS).map(move |j| m.joint_quat(t, j));
+    max_step_deg(q(t).zip(q(t + 1)))
 }
 
-fn is_tpose(m: &CanonicalMotion, t: usize, tol_deg: f64) -> bool {
-    let mut local = [Quat::IDENTITY; NUM_SKELETON_JOINTS];
-    for (j, q) in local.iter_mut().enumerate().skip(1) {
-        *q = m.joint_quat(t, j - 1);
-    }
+/// Largest geodesic angle (degrees) between the rotations of each pair.
+fn max_step_deg<Q: std::borrow::Borrow<Quat>>(pairs: impl Iterator<Item = (Q, Q)>) -> f64 {
+    pairs.map(|(a, b)| a.borrow().angle_to(*b.borrow())).fold(0.0, f64::max).to_degrees()
+}
+
+/// Whether a frame's arms are straight out and legs straight down, within `tol_deg`, whatever the
+/// root orientation.
+fn is_tpose(f: &CanonicalFrame, tol_deg: f64) -> bool {
+    let mut local = f.local;
+    local[0] = Quat::IDENTITY;
     let (_, p) = crate::motion::forward_kinematics(&local, [0.0; 3]);
     let segs: [(usize, usize, Vec3); 8] = [
         (16, 18, [1.0, 0.0, 0.0]),
@@ -399,12 +415,30 @@ fn is_tpose(m: &CanonicalMotion, t: usize, tol_deg: f64) -> bool {
 }
 
 /// Convert a parsed BVH with a profile: canonicalize, drop leading non-motion frames, resample.
+///
+/// Frames stay quaternions from conversion through resampling and become axis-angle once, at the
+/// output rate: a source frame that resampling steps over (three of four at 120 fps) is never
+/// converted, and no frame takes the lossy axis-angle -> quaternion -> axis-angle round trip.
 pub fn canonicalize_bvh(bvh: &Bvh, profile: RigProfile, fps: f64) -> Result<Canonicalized, RigError> {
     let conv = Canonicalizer::new(bvh, profile)?;
-    let native = conv.run(bvh);
-    let dropped = leading_non_motion(bvh, &native, &LeadingThresholds::default());
+    let mut frames = conv.frames(bvh);
+    let dropped = leading_non_motion(bvh, &mut frames, &LeadingThresholds::default());
     let start = dropped.len();
-    let motion = native.slice(start..native.frames()).resample(fps);
+    let n = bvh.frames() - start;
+    let motion = if n == 0 || (fps - bvh.fps()).abs() < 1e-9 {
+        let mut m = CanonicalMotion::with_capacity(fps, n);
+        for t in start..bvh.frames() {
+            m.push_frame(frames.get(t, t).0);
+        }
+        m
+    } else {
+        let mut m = CanonicalMotion::with_capacity(fps, resampled_frames(n, bvh.fps(), fps));
+        for (i, i1, a) in resample_steps(n, bvh.fps(), fps) {
+            let (f0, f1) = frames.get(start + i, start + i1);
+            m.push_interpolated(f0, f1, a);
+        }
+        m
+    };
     Ok(Canonicalized { motion, dropped, units: (conv.units_to_m, conv.units_source), rig: conv.profile.name.clone() })
 }
 

@@ -4,7 +4,7 @@
 //! Time runs forward with the frame index; frame `t` is at `t / fps` seconds.
 
 use crate::rotation::{add, Quat, Vec3};
-use crate::skeleton::{rest_offsets, NUM_JOINTS, NUM_SKELETON_JOINTS, PARENTS, POSE_DIM};
+use crate::skeleton::{rest_offsets, NUM_SKELETON_JOINTS, PARENTS, POSE_DIM};
 
 /// Frame rate of the motion space.
 pub const CANONICAL_FPS: f64 = 30.0;
@@ -23,23 +23,50 @@ pub struct CanonicalMotion {
 }
 
 impl CanonicalMotion {
+    /// An empty motion at `fps` with room for `frames` frames.
+    pub fn with_capacity(fps: f64, frames: usize) -> Self {
+        CanonicalMotion {
+            fps,
+            poses: Vec::with_capacity(frames * POSE_DIM),
+            root_orient: Vec::with_capacity(frames * 3),
+            trans: Vec::with_capacity(frames * 3),
+        }
+    }
+
     /// Build from per-frame quaternions: `local[t][j]` for skeleton joints 1-21 (index 0 unused).
     pub fn from_quats(fps: f64, root: &[Quat], local: &[[Quat; NUM_SKELETON_JOINTS]], trans: &[Vec3]) -> Self {
-        let n = root.len();
-        let mut m = CanonicalMotion {
-            fps,
-            poses: Vec::with_capacity(n * POSE_DIM),
-            root_orient: Vec::with_capacity(n * 3),
-            trans: Vec::with_capacity(n * 3),
-        };
-        for t in 0..n {
-            for q in &local[t][1..] {
-                m.poses.extend(q.to_axis_angle().map(|v| v as f32));
-            }
-            m.root_orient.extend(root[t].to_axis_angle().map(|v| v as f32));
-            m.trans.extend(trans[t].map(|v| v as f32));
+        let mut m = CanonicalMotion::with_capacity(fps, root.len());
+        for t in 0..root.len() {
+            m.push_quats(root[t], &local[t], trans[t]);
         }
         m
+    }
+
+    /// Append one frame: root orientation, `local[j]` for skeleton joints 1-21 (index 0 unused),
+    /// pelvis position in meters.
+    pub fn push_quats(&mut self, root: Quat, local: &[Quat; NUM_SKELETON_JOINTS], trans: Vec3) {
+        for q in &local[1..] {
+            self.poses.extend(q.to_axis_angle().map(|v| v as f32));
+        }
+        self.root_orient.extend(root.to_axis_angle().map(|v| v as f32));
+        self.trans.extend(trans.map(|v| v as f32));
+    }
+
+    /// Append one frame given as a [`CanonicalFrame`].
+    pub fn push_frame(&mut self, f: &CanonicalFrame) {
+        self.push_quats(f.local[0], &f.local, f.trans);
+    }
+
+    /// Append the frame at fraction `a` of the way from `f0` to `f1`: slerp per joint and for the
+    /// root orientation, linear for the translation.
+    pub fn push_interpolated(&mut self, f0: &CanonicalFrame, f1: &CanonicalFrame, a: f64) {
+        let mut local = [Quat::IDENTITY; NUM_SKELETON_JOINTS];
+        for (q, (q0, q1)) in local.iter_mut().zip(f0.local.iter().zip(&f1.local)) {
+            *q = q0.slerp(*q1, a);
+        }
+        let (p0, p1) = (f0.trans, f1.trans);
+        let trans = [0, 1, 2].map(|c| p0[c] + a * (p1[c] - p0[c]));
+        self.push_quats(local[0], &local, trans);
     }
 
     /// Number of frames.
@@ -83,49 +110,99 @@ impl CanonicalMotion {
         }
     }
 
-    /// World positions of the 22 skeleton joints at frame `t` on the canonical rest skeleton.
-    pub fn joint_positions(&self, t: usize) -> [Vec3; NUM_SKELETON_JOINTS] {
+    /// Frame `t` as quaternions (root orientation in `local[0]`) and the root translation.
+    pub fn quat_frame(&self, t: usize) -> CanonicalFrame {
         let mut local = [Quat::IDENTITY; NUM_SKELETON_JOINTS];
+        local[0] = self.root_quat(t);
         for (j, q) in local.iter_mut().enumerate().skip(1) {
             *q = self.joint_quat(t, j - 1);
         }
-        local[0] = self.root_quat(t);
-        forward_kinematics(&local, self.root_trans(t)).1
+        CanonicalFrame { local, trans: self.root_trans(t) }
+    }
+
+    /// World positions of the 22 skeleton joints at frame `t` on the canonical rest skeleton.
+    pub fn joint_positions(&self, t: usize) -> [Vec3; NUM_SKELETON_JOINTS] {
+        let f = self.quat_frame(t);
+        forward_kinematics(&f.local, f.trans).1
     }
 
     /// Resample to `fps` (slerp per joint and for the root orientation, linear for the translation).
     /// The output covers the same time span: frame k is at `k / fps` seconds, for every k whose time
     /// falls within the source's last frame.
     pub fn resample(&self, fps: f64) -> CanonicalMotion {
-        let n = self.frames();
-        if n == 0 || (fps - self.fps).abs() < 1e-9 {
+        if self.frames() == 0 || (fps - self.fps).abs() < 1e-9 {
             return CanonicalMotion { fps, ..self.clone() };
         }
-        let span = (n - 1) as f64 / self.fps;
-        let m = (span * fps + 1e-6).floor() as usize + 1;
-        let mut out = CanonicalMotion {
-            fps,
-            poses: Vec::with_capacity(m * POSE_DIM),
-            root_orient: Vec::with_capacity(m * 3),
-            trans: Vec::with_capacity(m * 3),
-        };
-        for k in 0..m {
-            let x = k as f64 / fps * self.fps;
-            let i = (x.floor() as usize).min(n - 1);
-            let i1 = (i + 1).min(n - 1);
-            let a = x - i as f64;
-            for j in 0..NUM_JOINTS {
-                let q = self.joint_quat(i, j).slerp(self.joint_quat(i1, j), a);
-                out.poses.extend(q.to_axis_angle().map(|v| v as f32));
-            }
-            let r = self.root_quat(i).slerp(self.root_quat(i1), a);
-            out.root_orient.extend(r.to_axis_angle().map(|v| v as f32));
-            let (p0, p1) = (self.root_trans(i), self.root_trans(i1));
-            for c in 0..3 {
-                out.trans.push((p0[c] + a * (p1[c] - p0[c])) as f32);
-            }
+        let mut out = CanonicalMotion::with_capacity(fps, resampled_frames(self.frames(), self.fps, fps));
+        let mut frames = FramePair::new(|t| self.quat_frame(t));
+        for (i, i1, a) in resample_steps(self.frames(), self.fps, fps) {
+            let (f0, f1) = frames.get(i, i1);
+            out.push_interpolated(f0, f1, a);
         }
         out
+    }
+}
+
+/// One frame on the canonical skeleton, as rotations: the form in which frames are converted and
+/// resampled before they are stored as axis-angle.
+#[derive(Clone, Copy, Debug)]
+pub struct CanonicalFrame {
+    /// `local[0]` is the root orientation, `local[c]` the local rotation of canonical joint c.
+    pub local: [Quat; NUM_SKELETON_JOINTS],
+    /// Pelvis position, meters.
+    pub trans: Vec3,
+}
+
+/// Number of frames of `n` frames at `from` fps resampled to `to` fps (see [`resample_steps`]).
+pub fn resampled_frames(n: usize, from: f64, to: f64) -> usize {
+    if n == 0 {
+        return 0;
+    }
+    let span = (n - 1) as f64 / from;
+    (span * to + 1e-6).floor() as usize + 1
+}
+
+/// How `n` frames at `from` fps resample to `to` fps: for each output frame k, the source frames
+/// `i` and `i1` around its time `k / to` and the fraction `a` of the way from `i` to `i1`. `i` never
+/// decreases, so a caller converting frames on demand needs to keep only the last pair.
+pub fn resample_steps(n: usize, from: f64, to: f64) -> impl Iterator<Item = (usize, usize, f64)> {
+    (0..resampled_frames(n, from, to)).map(move |k| {
+        let x = k as f64 / to * from;
+        let i = (x.floor() as usize).min(n - 1);
+        (i, (i + 1).min(n - 1), x - i as f64)
+    })
+}
+
+/// Frames produced on demand by `make`, remembering the last two: resampling and the leading-frame
+/// scan read frames in pairs (t, t + 1) with t non-decreasing, so each frame is made at most once
+/// and frames that resampling steps over are never made at all.
+pub struct FramePair<F> {
+    make: F,
+    slots: [(usize, CanonicalFrame); 2],
+}
+
+impl<F: FnMut(usize) -> CanonicalFrame> FramePair<F> {
+    /// Wrap a frame maker.
+    pub fn new(make: F) -> Self {
+        let empty = (usize::MAX, CanonicalFrame { local: [Quat::IDENTITY; NUM_SKELETON_JOINTS], trans: [0.0; 3] });
+        FramePair { make, slots: [empty, empty] }
+    }
+
+    /// Frames `i` and `j`, made if not remembered.
+    pub fn get(&mut self, i: usize, j: usize) -> (&CanonicalFrame, &CanonicalFrame) {
+        let si = self.slot(i, j);
+        let sj = self.slot(j, i);
+        (&self.slots[si].1, &self.slots[sj].1)
+    }
+
+    /// The slot holding frame `t`, making it into the slot that does not hold `keep`.
+    fn slot(&mut self, t: usize, keep: usize) -> usize {
+        if let Some(k) = (0..2).find(|&k| self.slots[k].0 == t) {
+            return k;
+        }
+        let k = if self.slots[0].0 == keep { 1 } else { 0 };
+        self.slots[k] = (t, (self.make)(t));
+        k
     }
 }
 

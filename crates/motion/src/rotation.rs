@@ -59,6 +59,17 @@ pub fn any_perpendicular(a: Vec3) -> Vec3 {
     normalized(cross(a, other)).unwrap_or([1.0, 0.0, 0.0])
 }
 
+/// `y.atan2(x)` for `y >= 0`, `x >= 0`, the quadrant of half rotation angles, at well under half the
+/// cost: `atan(y / x)` when `x > 0` (the quotient rounds once, so this stays within an ulp of
+/// `atan2`, and an overflow to infinity still gives pi/2), libm's `atan2` otherwise (zero, NaN).
+fn atan2_first_quadrant(y: f64, x: f64) -> f64 {
+    if x > 0.0 {
+        (y / x).atan()
+    } else {
+        y.atan2(x)
+    }
+}
+
 /// A unit quaternion `(w, x, y, z)`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Quat {
@@ -114,11 +125,23 @@ impl Quat {
         let v = [q.x, q.y, q.z];
         let s = norm(v);
         // atan2 is well conditioned both near 0 (s -> 0) and near pi (w -> 0), unlike acos(w).
-        let theta = 2.0 * s.atan2(q.w);
-        let k = if s < 1e-9 { 2.0 / q.w.max(1e-300) * (1.0 + s * s / (3.0 * q.w * q.w)) } else { theta / s };
+        let k = if s < 1e-9 { 2.0 / q.w.max(1e-300) * (1.0 + s * s / (3.0 * q.w * q.w)) } else { 2.0 * atan2_first_quadrant(s, q.w) / s };
         scale(v, k)
     }
 
+
+    /// `self * r`, where `r` is the rotation about the coordinate `axis` with half-angle sine `s` and
+    /// cosine `c`. The same value as the general product (only its terms that are exactly zero are
+    /// left out, so at most the sign of a zero differs), at half the multiplications: composing
+    /// Euler channels is the hot loop of BVH canonicalization.
+    pub fn mul_axis(self, axis: Axis, s: f64, c: f64) -> Quat {
+        let a = self;
+        match axis {
+            Axis::X => Quat { w: a.w * c - a.x * s, x: a.w * s + a.x * c, y: a.y * c + a.z * s, z: a.z * c - a.y * s },
+            Axis::Y => Quat { w: a.w * c - a.y * s, x: a.x * c - a.z * s, y: a.w * s + a.y * c, z: a.x * s + a.z * c },
+            Axis::Z => Quat { w: a.w * c - a.z * s, x: a.x * c + a.y * s, y: a.y * c - a.x * s, z: a.w * s + a.z * c },
+        }
+    }
 
     /// The inverse rotation (conjugate of a unit quaternion).
     pub fn conj(self) -> Quat {
@@ -198,7 +221,7 @@ impl Quat {
     /// Geodesic angle of this rotation in [0, pi].
     pub fn angle(self) -> f64 {
         let v = norm([self.x, self.y, self.z]);
-        2.0 * v.atan2(self.w.abs())
+        2.0 * atan2_first_quadrant(v, self.w.abs())
     }
 
     /// Geodesic distance between two rotations in [0, pi] radians.
@@ -538,6 +561,17 @@ mod tests {
             prop_assume!(norm(cross(p, s)) > 1e-3);
             let q = Quat::from_frames(p, s, a.rotate(p), a.rotate(s));
             prop_assert!(close(q, a, 1e-8));
+        }
+
+        #[test]
+        fn mul_axis_is_the_general_product(a in arb_quat(), angle in -7.0f64..7.0) {
+            let (s, c) = (0.5 * angle).sin_cos();
+            for axis in [Axis::X, Axis::Y, Axis::Z] {
+                let fast = a.mul_axis(axis, s, c);
+                let general = a * Quat::from_axis_angle_parts(axis.unit(), angle);
+                // Bit for bit: `==` on f64 also equates the two signs of zero, the only allowed difference.
+                prop_assert!(fast == general, "{axis:?}: {fast:?} != {general:?}");
+            }
         }
     }
 }

@@ -1,0 +1,205 @@
+//! Runtime dispatch to AVX-512 and vectorizable scalar math.
+//!
+//! The workspace builds for baseline x86-64 (SSE2), so plain loops would never use the wide
+//! registers of the machines this runs on. [`multiversion!`] compiles a function body a second
+//! time with AVX-512 enabled and picks that copy at run time when the CPU has it; the math below
+//! is branch-free `f32` code (no libm calls) so that LLVM vectorizes the loops that use it.
+
+/// Whether the CPU runs the AVX-512 (F, VL, DQ, BW) code paths; detected once by `std`.
+#[inline]
+pub fn has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("avx512dq")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Defines `fn name(args) -> ret` whose body is compiled twice, for the baseline target and
+/// with AVX-512 + FMA, and runs the AVX-512 copy when [`has_avx512`] holds. The body is an
+/// `#[inline(always)]` inner function, so everything it calls with `#[inline(always)]` (the
+/// math below) is vectorized with the wide registers too.
+macro_rules! multiversion {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            fn imp($($arg: $ty),*) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+                unsafe fn wide($($arg: $ty),*) $(-> $ret)? {
+                    imp($($arg),*)
+                }
+                if $crate::simd::has_avx512() {
+                    // SAFETY: the CPU supports every feature `wide` is compiled with.
+                    return unsafe { wide($($arg),*) };
+                }
+            }
+            imp($($arg),*)
+        }
+    };
+}
+pub(crate) use multiversion;
+
+/// `exp(x)` in f32 (Cephes `expf`: range reduction by ln 2, degree-5 polynomial), within 2 ulp
+/// on [-87, 88]; inputs below -87.3 give 0 (as the softmax of a masked key needs), above 88.7
+/// they saturate. Rounding uses the 1.5 * 2^23 trick instead of `round`, which would be a call.
+#[inline(always)]
+#[allow(clippy::excessive_precision)] // the published coefficients, as given
+pub fn exp(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_375;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23
+    let under = x < -87.336_54;
+    let x = x.clamp(-87.336_54, 88.722_83);
+    let n = (x * LOG2E + ROUND) - ROUND;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let mut p = 1.987_569_1e-4f32;
+    p = p * r + 1.398_199_9e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 1.666_666_5e-1;
+    p = p * r + 5.000_000_1e-1;
+    let y = p * r * r + r + 1.0;
+    // 2^n by building the exponent bits; n is in [-126, 128] here, so split it in two halves to
+    // stay inside the normal range at both ends.
+    let ni = n as i32;
+    let h = ni >> 1;
+    let s1 = f32::from_bits(((h + 127) as u32) << 23);
+    let s2 = f32::from_bits(((ni - h + 127) as u32) << 23);
+    if under {
+        0.0
+    } else {
+        y * s1 * s2
+    }
+}
+
+/// `tanh(x) = 1 - 2 / (exp(2x) + 1)`, through [`exp`]; absolute error below 3e-7, exact
+/// saturation to +-1 for |x| > 9.
+#[inline(always)]
+pub fn tanh(x: f32) -> f32 {
+    let e = exp(2.0 * x.clamp(-9.0, 9.0));
+    1.0 - 2.0 / (e + 1.0)
+}
+
+/// `erf(x)` in f32 by the rational approximation Eigen and TensorFlow use for float
+/// (`generic_fast_erf_float`, degree-13 odd numerator over degree-8 even denominator), inputs
+/// clamped to [-4, 4] (outside it erf rounds to +-1 in f32); absolute error below 5e-7.
+#[inline(always)]
+#[allow(clippy::excessive_precision)] // the published coefficients, as given
+pub fn erf(a: f32) -> f32 {
+    let x = a.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let mut p = -2.726_142_3e-10f32;
+    p = p * x2 + 2.770_681_4e-08;
+    p = p * x2 - 2.101_024e-06;
+    p = p * x2 - 5.692_506_4e-05;
+    p = p * x2 - 7.349_906_3e-04;
+    p = p * x2 - 2.954_6e-03;
+    p = p * x2 - 1.609_603_3e-02;
+    p *= x;
+    let mut q = -1.456_607_2e-05f32;
+    q = q * x2 - 2.133_740_6e-04;
+    q = q * x2 - 1.682_827e-03;
+    q = q * x2 - 7.373_329_2e-03;
+    q = q * x2 - 1.426_473_9e-02;
+    p / q
+}
+
+/// `sum(x)` with 16 independent partial sums, so that it vectorizes (a serial f32 sum cannot be
+/// reordered by the compiler); the rounding differs from a serial sum, usually for the better.
+#[inline(always)]
+pub fn sum(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let chunks = x.chunks_exact(16);
+    let tail: f32 = chunks.remainder().iter().sum();
+    for c in chunks {
+        for l in 0..16 {
+            acc[l] += c[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `sum(a * b)` over the shorter length, vectorized as [`sum`].
+#[inline(always)]
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f32; 16];
+    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
+    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..16 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `max(x)` (NEG_INFINITY for an empty slice) with 16 lanes, so that it vectorizes.
+#[inline(always)]
+pub fn max(x: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; 16];
+    let chunks = x.chunks_exact(16);
+    let tail = chunks.remainder().iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+    for c in chunks {
+        for l in 0..16 {
+            acc[l] = acc[l].max(c[l]);
+        }
+    }
+    acc.iter().fold(tail, |m, &v| m.max(v))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_tanh_erf_against_std_and_tables() {
+        for i in -2175..=2200 {
+            let x = i as f32 * 0.04;
+            let (got, want) = (exp(x) as f64, (x as f64).exp());
+            assert!(((got - want) / want).abs() < 3e-7, "exp({x}) = {got} vs {want}");
+            assert!((tanh(x) as f64 - (x as f64).tanh()).abs() < 3e-7, "tanh({x})");
+        }
+        assert_eq!(exp(-100.0), 0.0);
+        assert_eq!(exp(f32::NEG_INFINITY), 0.0);
+        assert!(exp(100.0).is_finite());
+        // erf values from tables (Abramowitz & Stegun, table 7.1).
+        for (x, want) in [(0.0f32, 0.0f32), (0.5, 0.520_499_9), (1.0, 0.842_700_8), (2.0, 0.995_322_3), (-1.5, -0.966_105_1), (5.0, 1.0)] {
+            assert!((erf(x) - want).abs() < 5e-7, "erf({x}) = {} vs {want}", erf(x));
+        }
+    }
+
+    #[test]
+    fn lane_reductions() {
+        let x: Vec<f32> = (0..37).map(|i| i as f32 - 20.0).collect();
+        assert_eq!(sum(&x), x.iter().sum::<f32>());
+        assert_eq!(dot(&x, &x), x.iter().map(|v| v * v).sum::<f32>());
+        assert_eq!(max(&x), 16.0);
+        assert_eq!(max(&[]), f32::NEG_INFINITY);
+    }
+
+    multiversion! {
+        fn sum_of_exp(x: &[f32]) -> f32 {
+            x.iter().map(|&v| exp(v)).sum()
+        }
+    }
+
+    #[test]
+    fn dispatch_runs_either_copy() {
+        let x = [0.0f32, 1.0, -1.0];
+        let want = 1.0 + std::f32::consts::E + 1.0 / std::f32::consts::E;
+        assert!((sum_of_exp(&x) - want).abs() < 1e-6);
+    }
+}

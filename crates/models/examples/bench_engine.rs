@@ -1,0 +1,39 @@
+//! Runs the engine benchmarks on the reference protocol and prints one line per bench (and one
+//! JSON line each with `--json`).
+//!
+//! ```text
+//! cargo run --release -p wbwam-models --example bench_engine -- [--json] [--threads N] [BENCH...]
+//! ```
+//! BENCH is any of `train-small`, `train-reference`, `infer`, `paper` (default: all four).
+
+fn main() {
+    let mut json = false;
+    let mut threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let mut which = vec![];
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--json" => json = true,
+            "--threads" => threads = args.next().and_then(|v| v.parse().ok()).expect("--threads N"),
+            _ => which.push(a),
+        }
+    }
+    if which.is_empty() {
+        which = ["train-small", "train-reference", "infer", "paper"].map(String::from).to_vec();
+    }
+    use wbwam_models::bench::{bench_sample, bench_train};
+    for w in which {
+        let (line, value) = match w.as_str() {
+            "train-small" => bench_train("small", threads, 64, 3, 20).map(|r| (r.summary(), serde_json::to_string(&r))),
+            "train-reference" => bench_train("reference-train", threads, 64, 3, 20).map(|r| (r.summary(), serde_json::to_string(&r))),
+            "infer" => bench_sample("reference-infer", threads, 1, 4, 2, 10).map(|r| (r.summary(), serde_json::to_string(&r))),
+            "paper" => bench_sample("paper", threads, 1, 4, 2, 10).map(|r| (r.summary(), serde_json::to_string(&r))),
+            other => Err(format!("unknown bench {other}")),
+        }
+        .unwrap_or_else(|e| panic!("{e}"));
+        println!("# {line}");
+        if json {
+            println!("{}", value.expect("bench results serialize"));
+        }
+    }
+}

@@ -1,0 +1,300 @@
+//! Engine benchmarks of the Motion Expert, on the PyTorch reference's protocol
+//! (`../shared/reference/README.md`, `bench_torch.py`), so that the figures compare one to one.
+//!
+//! - [`bench_train`]: one step is the flow-matching loss (draw `s ~ U(0,1)` and `eps ~ N(0,1)`,
+//!   build `x_s`, encode the text, forward, MSE), then backward, `clip_grad_norm(1.0)`, AdamW
+//!   (lr 1e-4, betas 0.9/0.95, weight decay 0.02) and zeroing the gradients. Batch 64, 16 text
+//!   tokens padded as the reference's `make_inputs` (sample `i` keeps `max(4, L - i % (L/2))`).
+//!   Median over 20 steps after 3 warm-ups, split into fwd+loss, bwd and clip+adamw.
+//! - [`bench_sample`]: one sample is 4 Euler steps at batch 1 from fresh noise. The text is
+//!   encoded once per sample (its cross-attention keys and values do not change across steps).
+//!   Median over 10 samples after 2 warm-ups; all 16 text tokens are real, as in the reference.
+//!
+//! Every bench runs in its own rayon pool of `threads` threads, so a caller's global pool (the
+//! CLI sets one thread for its I/O benches) does not change the figure.
+
+use serde::Serialize;
+use wbwam_engine::optim::{clip_grad_norm, AdamW};
+use wbwam_engine::params::ParamStore;
+
+use crate::flow;
+use crate::init::InitRng;
+use crate::motion_expert::{MotionActs, MotionExpert, MotionExpertConfig, MotionInputs, MotionScratch, TextInputs};
+
+/// Text tokens per sample in every bench (the reference's `TEXT_LEN`).
+pub const TEXT_LEN: usize = 16;
+
+/// Timings of the training bench, in ms.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainBench {
+    /// Preset name.
+    pub config: String,
+    /// Trainable scalars.
+    pub params: usize,
+    /// Rayon threads.
+    pub threads: usize,
+    /// Batch size.
+    pub batch: usize,
+    /// Text tokens per sample (padded).
+    pub text_len: usize,
+    /// Real text tokens over the batch.
+    pub text_valid_tokens: usize,
+    /// Untimed steps first.
+    pub warmup: usize,
+    /// Timed steps.
+    pub steps: usize,
+    /// Median ms per step.
+    pub median_ms: f64,
+    /// Fastest step.
+    pub min_ms: f64,
+    /// Median of the loss part (inputs, text, forward, MSE).
+    pub fwd_loss_median_ms: f64,
+    /// Median of the backward part.
+    pub bwd_median_ms: f64,
+    /// Median of clipping, AdamW and zeroing the gradients.
+    pub clip_adamw_median_ms: f64,
+    /// Loss of the first step.
+    pub loss_first: f32,
+    /// Loss of the last step.
+    pub loss_last: f32,
+    /// Every timed step, ms.
+    pub samples_ms: Vec<f64>,
+}
+
+/// Timings of the sampling bench, in ms.
+#[derive(Clone, Debug, Serialize)]
+pub struct SampleBench {
+    /// Preset name.
+    pub config: String,
+    /// Trainable scalars.
+    pub params: usize,
+    /// Rayon threads.
+    pub threads: usize,
+    /// Batch size.
+    pub batch: usize,
+    /// Euler steps per sample.
+    pub euler_steps: usize,
+    /// Untimed samples first.
+    pub warmup: usize,
+    /// Timed samples.
+    pub samples: usize,
+    /// Median ms per sample.
+    pub median_ms: f64,
+    /// Fastest sample.
+    pub min_ms: f64,
+    /// Median divided by the Euler steps.
+    pub ms_per_forward_median: f64,
+    /// Every timed sample, ms.
+    pub samples_ms: Vec<f64>,
+}
+
+impl TrainBench {
+    /// One line for people, in the shape of `bench_torch.py`'s `# ` lines.
+    pub fn summary(&self) -> String {
+        format!(
+            "train {:<16} threads={} median {:8.1} min {:8.1} ms/step  [fwd+loss {:.1}, bwd {:.1}, clip+adamw {:.1}]  params {}  loss {:.4} -> {:.4}",
+            self.config,
+            self.threads,
+            self.median_ms,
+            self.min_ms,
+            self.fwd_loss_median_ms,
+            self.bwd_median_ms,
+            self.clip_adamw_median_ms,
+            self.params,
+            self.loss_first,
+            self.loss_last
+        )
+    }
+}
+
+impl SampleBench {
+    /// One line for people, in the shape of `bench_torch.py`'s `# ` lines.
+    pub fn summary(&self) -> String {
+        format!(
+            "sample {:<15} threads={} median {:8.1} min {:8.1} ms/{}-step sample  ({:.1} ms/forward)  params {}",
+            self.config, self.threads, self.median_ms, self.min_ms, self.euler_steps, self.ms_per_forward_median, self.params
+        )
+    }
+}
+
+/// Median of a non-empty list.
+fn median(xs: &[f64]) -> f64 {
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+fn ms_since(t: std::time::Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Random inputs as the reference's `make_inputs`: history `(B, 16, 63)`, future `(B, 32, 63)`,
+/// text `(B, L, text_dim)` from N(0,1), and the mask `(B, L)`. With `pad`, sample `i` keeps
+/// `max(4, L - i % (L/2))` tokens.
+fn make_inputs(c: &MotionExpertConfig, batch: usize, text_len: usize, pad: bool, rng: &mut InitRng) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<bool>) {
+    let mut hist = vec![0.0; batch * c.history * c.motion_dim];
+    let mut fut = vec![0.0; batch * c.future * c.motion_dim];
+    let mut text = vec![0.0; batch * text_len * c.text_dim];
+    rng.normal(&mut hist, 1.0);
+    rng.normal(&mut fut, 1.0);
+    rng.normal(&mut text, 1.0);
+    let mask = (0..batch)
+        .flat_map(|i| {
+            let keep = if pad { (text_len - i % (text_len / 2).max(1)).max(4) } else { text_len };
+            (0..text_len).map(move |j| j < keep)
+        })
+        .collect();
+    (hist, fut, text, mask)
+}
+
+/// A model of preset `name` with its parameters initialized (seed 0).
+fn build(name: &str) -> Result<(MotionExpert, ParamStore), String> {
+    let config = MotionExpertConfig::preset(name).ok_or_else(|| format!("unknown preset {name}"))?;
+    let mut store = ParamStore::new();
+    let model = MotionExpert::new(config, &mut store);
+    model.init(&mut store, 0);
+    Ok((model, store))
+}
+
+fn pool(threads: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a rayon pool of a few threads")
+}
+
+/// The training-step bench of preset `name` (see the module docs); `warmup` and `steps` are
+/// 3 and 20 in the protocol.
+pub fn bench_train(name: &str, threads: usize, batch: usize, warmup: usize, steps: usize) -> Result<TrainBench, String> {
+    let (model, mut store) = build(name)?;
+    pool(threads).install(|| {
+        let c = model.config.clone();
+        let mut rng = InitRng::new(0);
+        let (hist, fut, text, mask) = make_inputs(&c, batch, TEXT_LEN, true, &mut rng);
+        let mut opt = AdamW::new(store.len(), 0.9, 0.95, 0.02);
+        let (mut acts, mut scratch) = (MotionActs::default(), MotionScratch::default());
+        let per = c.future * c.motion_dim;
+        let (mut s, mut eps) = (vec![0.0f32; batch], vec![0.0f32; batch * per]);
+        let (mut x_s, mut target, mut d_vel) = (vec![0.0; batch * per], vec![0.0; batch * per], vec![0.0; batch * per]);
+        store.zero_grad();
+        let (mut tot, mut fwd, mut bwd, mut upd, mut losses) = (vec![], vec![], vec![], vec![], vec![]);
+        for it in 0..warmup + steps {
+            let t0 = std::time::Instant::now();
+            // s ~ U(0, 1) per sample, eps ~ N(0, 1).
+            rng.uniform(&mut s, 0.5);
+            s.iter_mut().for_each(|v| *v += 0.5);
+            rng.normal(&mut eps, 1.0);
+            for b in 0..batch {
+                let r = b * per..(b + 1) * per;
+                flow::interpolate(&fut[r.clone()], &eps[r.clone()], s[b], &mut x_s[r.clone()]);
+                flow::target(&fut[r.clone()], &eps[r.clone()], &mut target[r]);
+            }
+            model.encode_text(store.values(), &TextInputs { tokens: &text, mask: &mask, len: TEXT_LEN }, batch, &mut acts);
+            model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: &x_s, sigma: &s }, &mut acts);
+            let loss = flow::mse_with_grad(&acts.velocity, &target, &mut d_vel);
+            let t1 = std::time::Instant::now();
+            let (p, mut g) = store.split();
+            model.backward(p, &mut g, &acts, &d_vel, &mut scratch);
+            let t2 = std::time::Instant::now();
+            clip_grad_norm(&mut store.grad, 1.0);
+            opt.update(&mut store.data, &store.grad, 1e-4);
+            store.zero_grad();
+            losses.push(loss);
+            if it >= warmup {
+                tot.push(ms_since(t0));
+                fwd.push((t1 - t0).as_secs_f64() * 1e3);
+                bwd.push((t2 - t1).as_secs_f64() * 1e3);
+                upd.push(ms_since(t2));
+            }
+        }
+        Ok(TrainBench {
+            config: name.to_string(),
+            params: store.len(),
+            threads,
+            batch,
+            text_len: TEXT_LEN,
+            text_valid_tokens: mask.iter().filter(|&&m| m).count(),
+            warmup,
+            steps,
+            median_ms: median(&tot),
+            min_ms: tot.iter().copied().fold(f64::INFINITY, f64::min),
+            fwd_loss_median_ms: median(&fwd),
+            bwd_median_ms: median(&bwd),
+            clip_adamw_median_ms: median(&upd),
+            loss_first: losses[0],
+            loss_last: *losses.last().expect("at least one step"),
+            samples_ms: tot,
+        })
+    })
+}
+
+/// The sampling bench of preset `name` (see the module docs); the protocol is batch 1,
+/// 4 Euler steps, 2 warm-ups and 10 samples.
+pub fn bench_sample(name: &str, threads: usize, batch: usize, euler_steps: usize, warmup: usize, samples: usize) -> Result<SampleBench, String> {
+    let (model, store) = build(name)?;
+    pool(threads).install(|| {
+        let c = model.config.clone();
+        let mut rng = InitRng::new(0);
+        let (hist, _, text, mask) = make_inputs(&c, batch, TEXT_LEN, false, &mut rng);
+        let mut acts = MotionActs::default();
+        let mut x = vec![0.0f32; batch * c.future * c.motion_dim];
+        let sigma = vec![0.0f32; batch];
+        let mut times = vec![];
+        for it in 0..warmup + samples {
+            let t0 = std::time::Instant::now();
+            rng.normal(&mut x, 1.0);
+            model.encode_text(store.values(), &TextInputs { tokens: &text, mask: &mask, len: TEXT_LEN }, batch, &mut acts);
+            let mut sigma = sigma.clone();
+            flow::sample_euler(&mut x, euler_steps, |x_s, s, v| {
+                sigma.fill(s);
+                model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: x_s, sigma: &sigma }, &mut acts);
+                v.copy_from_slice(&acts.velocity);
+            });
+            if it >= warmup {
+                times.push(ms_since(t0));
+            }
+        }
+        assert!(x.iter().all(|v| v.is_finite()), "the sample is finite");
+        let med = median(&times);
+        Ok(SampleBench {
+            config: name.to_string(),
+            params: store.len(),
+            threads,
+            batch,
+            euler_steps,
+            warmup,
+            samples,
+            median_ms: med,
+            min_ms: times.iter().copied().fold(f64::INFINITY, f64::min),
+            ms_per_forward_median: med / euler_steps as f64,
+            samples_ms: times,
+        })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn padding_follows_make_inputs() {
+        let c = MotionExpertConfig::preset("tiny").unwrap();
+        let (_, _, _, mask) = make_inputs(&c, 10, 16, true, &mut InitRng::new(0));
+        let lens: Vec<usize> = mask.chunks(16).map(|m| m.iter().filter(|&&v| v).count()).collect();
+        assert_eq!(lens, vec![16, 15, 14, 13, 12, 11, 10, 9, 16, 15]);
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+    }
+
+    #[test]
+    fn tiny_benches_run() {
+        let t = bench_train("tiny", 2, 4, 1, 3).unwrap();
+        assert_eq!(t.samples_ms.len(), 3);
+        assert!(t.loss_first.is_finite() && t.loss_last.is_finite());
+        let s = bench_sample("tiny", 2, 1, 4, 1, 2).unwrap();
+        assert_eq!(s.samples_ms.len(), 2);
+        assert!(bench_train("nope", 1, 1, 0, 1).is_err());
+    }
+}

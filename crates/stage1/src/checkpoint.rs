@@ -1,0 +1,170 @@
+//! Checkpoints: one directory per checkpoint, replaced atomically.
+//!
+//! ```text
+//! checkpoint/
+//!   config.toml            the run's stage1.toml, paths resolved
+//!   model.json             the MotionExpertConfig
+//!   model.safetensors      parameters, under the PyTorch reference's names
+//!   optimizer.safetensors  AdamW moments `m` and `v` (flat, parameter order)
+//!   normalizer.json        the corpus's mean/std used to normalize
+//!   state.json             step, seed, windows drawn, AdamW step (what --resume needs)
+//! ```
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use wbwam_engine::optim::AdamW;
+use wbwam_engine::params::{bytemuck_f32, read_f32_into, write_atomic, ParamStore};
+use wbwam_models::motion_expert::{MotionExpert, MotionExpertConfig};
+
+use crate::batch::Normalizer;
+use crate::config::Stage1Config;
+use crate::{io_err, Result, Stage1Error};
+
+/// Progress saved with a checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// Optimizer steps done.
+    pub step: u64,
+    /// The run's seed.
+    pub seed: u64,
+    /// Windows drawn from the sampler so far (replayed on resume).
+    pub windows_drawn: u64,
+    /// Encoder of the text embeddings.
+    pub encoder: String,
+    /// Corpus directory trained on.
+    pub corpus: PathBuf,
+}
+
+/// A loaded checkpoint.
+pub struct Checkpoint {
+    /// The run's config.
+    pub config: Stage1Config,
+    /// The model's config.
+    pub model_config: MotionExpertConfig,
+    /// Parameter handles.
+    pub model: MotionExpert,
+    /// Parameter values.
+    pub store: ParamStore,
+    /// Normalization of the poses.
+    pub normalizer: Normalizer,
+    /// Progress.
+    pub state: TrainState,
+}
+
+fn cerr(path: &Path, message: impl Into<String>) -> Stage1Error {
+    Stage1Error::Checkpoint { path: path.to_path_buf(), message: message.into() }
+}
+
+/// Writes a checkpoint to `dir` atomically: into a temporary sibling, then renamed over `dir`.
+pub fn save(dir: &Path, config: &Stage1Config, model: &MotionExpert, store: &ParamStore, opt: &AdamW, normalizer: &Normalizer, state: &TrainState) -> Result<()> {
+    let parent = dir.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(io_err(parent))?;
+    let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("checkpoint");
+    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+    }
+    std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
+    let write = |file: &str, bytes: &[u8]| -> Result<()> {
+        let p = tmp.join(file);
+        std::fs::write(&p, bytes).map_err(io_err(p))
+    };
+    write("config.toml", toml::to_string_pretty(config).map_err(|e| cerr(dir, e.to_string()))?.as_bytes())?;
+    write("model.json", serde_json::to_string_pretty(&model.config).expect("config serializes").as_bytes())?;
+    let meta = HashMap::from([("format".to_string(), "wbwam-motion-expert".to_string()), ("step".to_string(), state.step.to_string())]);
+    write("model.safetensors", &store.to_safetensors(Some(meta)))?;
+    write("optimizer.safetensors", &optimizer_bytes(opt))?;
+    write("normalizer.json", serde_json::to_string_pretty(normalizer).expect("serializes").as_bytes())?;
+    write("state.json", serde_json::to_string_pretty(state).expect("serializes").as_bytes())?;
+    let old = parent.join(format!(".{name}.old-{}", std::process::id()));
+    if dir.exists() {
+        std::fs::rename(dir, &old).map_err(io_err(dir))?;
+    }
+    std::fs::rename(&tmp, dir).map_err(io_err(dir))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(io_err(&old))?;
+    }
+    Ok(())
+}
+
+fn optimizer_bytes(opt: &AdamW) -> Vec<u8> {
+    use safetensors::tensor::{Dtype, TensorView};
+    let meta = HashMap::from([
+        ("step".to_string(), opt.step.to_string()),
+        ("beta1".to_string(), opt.beta1.to_string()),
+        ("beta2".to_string(), opt.beta2.to_string()),
+        ("weight_decay".to_string(), opt.weight_decay.to_string()),
+    ]);
+    let views = vec![
+        ("m".to_string(), TensorView::new(Dtype::F32, vec![opt.m.len()], bytemuck_f32(&opt.m)).expect("length matches")),
+        ("v".to_string(), TensorView::new(Dtype::F32, vec![opt.v.len()], bytemuck_f32(&opt.v)).expect("length matches")),
+    ];
+    safetensors::serialize(views, &Some(meta)).expect("in-memory tensors serialize")
+}
+
+fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    serde_json::from_str(&text).map_err(|e| cerr(path, e.to_string()))
+}
+
+/// Loads a checkpoint's model, normalizer and state.
+pub fn load(dir: &Path) -> Result<Checkpoint> {
+    if !dir.join("model.safetensors").is_file() {
+        return Err(cerr(dir, "no model.safetensors: not a wbwam checkpoint directory"));
+    }
+    let config_path = dir.join("config.toml");
+    let config: Stage1Config = toml::from_str(&std::fs::read_to_string(&config_path).map_err(io_err(&config_path))?).map_err(|e| cerr(&config_path, e.to_string()))?;
+    let model_config: MotionExpertConfig = read_json(&dir.join("model.json"))?;
+    let mut store = ParamStore::new();
+    let model = MotionExpert::new(model_config.clone(), &mut store);
+    store.load(&dir.join("model.safetensors"))?;
+    let normalizer = read_json(&dir.join("normalizer.json"))?;
+    let state = read_json(&dir.join("state.json"))?;
+    Ok(Checkpoint { config, model_config, model, store, normalizer, state })
+}
+
+/// Loads the AdamW moments saved beside a checkpoint's model.
+pub fn load_optimizer(dir: &Path, n: usize) -> Result<AdamW> {
+    let path = dir.join("optimizer.safetensors");
+    let bytes = std::fs::read(&path).map_err(io_err(&path))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| cerr(&path, e.to_string()))?;
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| cerr(&path, e.to_string()))?;
+    let meta = meta.metadata().clone().unwrap_or_default();
+    let num = |k: &str| -> Result<f64> { meta.get(k).and_then(|v| v.parse().ok()).ok_or_else(|| cerr(&path, format!("metadata lacks {k}"))) };
+    let mut opt = AdamW::new(n, num("beta1")? as f32, num("beta2")? as f32, num("weight_decay")? as f32);
+    opt.step = num("step")? as u64;
+    for (name, buf) in [("m", &mut opt.m), ("v", &mut opt.v)] {
+        let t = st.tensor(name).map_err(|_| cerr(&path, format!("no tensor {name}")))?;
+        if t.shape() != [n] {
+            return Err(cerr(&path, format!("{name} has shape {:?}, the model has {n} parameters", t.shape())));
+        }
+        read_f32_into(t.data(), buf);
+    }
+    Ok(opt)
+}
+
+/// Appends a line to a JSONL file.
+pub fn append_jsonl(path: &Path, value: &serde_json::Value) -> Result<()> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io_err(path))?;
+    writeln!(f, "{value}").map_err(io_err(path))
+}
+
+/// Keeps only the lines of a metrics file up to `step` (a resumed run rewrites what follows).
+pub fn truncate_metrics(path: &Path, step: u64) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let kept: String = text
+        .lines()
+        .filter(|l| serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["step"].as_u64()).is_some_and(|s| s <= step))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    write_atomic(path, kept.as_bytes())?;
+    Ok(())
+}
+
+/// The default checkpoint directory of a run.
+pub fn dir_of(out: &Path) -> PathBuf {
+    out.join("checkpoint")
+}

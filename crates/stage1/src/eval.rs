@@ -1,0 +1,244 @@
+//! Evaluation on the held-out split: MPJRE (geodesic degrees) of the sampled future against the
+//! truth at H16 (first 16 future frames) and H32 (all 32), for the model and two baselines:
+//! Static (repeat the last history frame) and constant velocity (repeat the last frame-to-frame
+//! rotation of each joint on SO(3)). The relative reduction versus Static is the paper's Table A4.
+
+use serde::Serialize;
+use wbwam_corpus::sampler::{windows_with_stride, FUTURE, HISTORY, WINDOW};
+use wbwam_corpus::split::Split;
+use wbwam_corpus::store::Corpus;
+use wbwam_engine::params::ParamStore;
+use wbwam_models::flow;
+use wbwam_models::init::InitRng;
+use wbwam_models::motion_expert::{MotionActs, MotionExpert, MotionInputs, TextInputs};
+use wbwam_motion::motion::aa_quat;
+use wbwam_motion::skeleton::POSE_DIM;
+use wbwam_motion::mpjre_degrees;
+
+use crate::batch::{MotionBatch, Normalizer, TextTable};
+
+/// Frames of the short horizon.
+pub const H16: usize = 16;
+
+/// What to evaluate.
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    /// Euler step counts to sample with (the first is the headline; deployment uses 4).
+    pub steps: Vec<usize>,
+    /// Window stride in frames (16 = the history length).
+    pub stride: usize,
+    /// Windows per forward batch.
+    pub batch: usize,
+    /// Score at most this many windows (evenly spread), or all.
+    pub max_windows: Option<usize>,
+    /// Seed of the sampling noise (window `i` always gets the same noise).
+    pub seed: u64,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        EvalOptions { steps: vec![4, 10], stride: 16, batch: 64, max_windows: None, seed: 0 }
+    }
+}
+
+/// MPJRE of one method.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct MethodRow {
+    /// Method name.
+    pub method: String,
+    /// MPJRE over the first 16 future frames (degrees).
+    pub h16: f64,
+    /// MPJRE over all 32 future frames (degrees).
+    pub h32: f64,
+    /// Reduction versus Static at H16 (percent; positive is better).
+    pub reduction_h16: f64,
+    /// Reduction versus Static at H32 (percent).
+    pub reduction_h32: f64,
+}
+
+/// The evaluation table.
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalReport {
+    /// Held-out sequences with at least one window.
+    pub sequences: usize,
+    /// Windows scored.
+    pub windows: usize,
+    /// Window stride.
+    pub stride: usize,
+    /// Rows: Static, constant velocity, then the model per step count.
+    pub rows: Vec<MethodRow>,
+}
+
+impl EvalReport {
+    /// The row of a method.
+    pub fn row(&self, method: &str) -> Option<&MethodRow> {
+        self.rows.iter().find(|r| r.method == method)
+    }
+
+    /// A Markdown table.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "held-out: {} windows (stride {}) from {} sequences\n\n| method | MPJRE H16 (deg) | MPJRE H32 (deg) | vs Static H16 | vs Static H32 |\n|---|---|---|---|---|\n",
+            self.windows, self.stride, self.sequences
+        );
+        for r in &self.rows {
+            s += &format!("| {} | {:.2} | {:.2} | {:+.1} % | {:+.1} % |\n", r.method, r.h16, r.h32, r.reduction_h16, r.reduction_h32);
+        }
+        s
+    }
+}
+
+/// Static: every future frame repeats the last history frame. Output `(32, 63)`.
+pub fn static_future(history: &[f32]) -> Vec<f32> {
+    let last = &history[(HISTORY - 1) * POSE_DIM..HISTORY * POSE_DIM];
+    last.repeat(FUTURE)
+}
+
+/// Constant velocity on SO(3): per joint, `delta = q_{-2}^-1 q_{-1}` (the last frame-to-frame
+/// rotation in the joint's own frame) and `q_{k+1} = q_k delta`. Output `(32, 63)`.
+pub fn constant_velocity_future(history: &[f32]) -> Vec<f32> {
+    let mut out = vec![0.0f32; FUTURE * POSE_DIM];
+    for j in 0..POSE_DIM / 3 {
+        let prev = aa_quat(&history[(HISTORY - 2) * POSE_DIM + 3 * j..]);
+        let last = aa_quat(&history[(HISTORY - 1) * POSE_DIM + 3 * j..]);
+        let delta = prev.conj() * last;
+        let mut q = last;
+        for t in 0..FUTURE {
+            q = q * delta;
+            let aa = q.to_axis_angle();
+            for c in 0..3 {
+                out[t * POSE_DIM + 3 * j + c] = aa[c] as f32;
+            }
+        }
+    }
+    out
+}
+
+fn reduction(base: f64, x: f64) -> f64 {
+    if base > 0.0 {
+        100.0 * (base - x) / base
+    } else {
+        0.0
+    }
+}
+
+/// Held-out windows `(sequence, start)` at `stride`, thinned evenly to `max` if given.
+pub fn heldout_windows(corpus: &Corpus, stride: usize, max: Option<usize>) -> Vec<(usize, usize)> {
+    let idx = corpus.split_indices(Split::Heldout);
+    let all = windows_with_stride(corpus, &idx, stride);
+    match max {
+        Some(m) if m < all.len() => (0..m).map(|i| all[i * all.len() / m]).collect(),
+        _ => all,
+    }
+}
+
+/// Samples the future of windows with the model; returns de-normalized `(n, 32, 63)`.
+#[allow(clippy::too_many_arguments)]
+pub fn sample_windows(
+    model: &MotionExpert,
+    store: &ParamStore,
+    corpus: &Corpus,
+    text: &TextTable,
+    norm: &Normalizer,
+    windows: &[(usize, usize)],
+    steps: usize,
+    batch: usize,
+    seed: u64,
+    progress: &mut dyn FnMut(usize),
+) -> Vec<f32> {
+    let per = FUTURE * POSE_DIM;
+    let mut out = vec![0.0f32; windows.len() * per];
+    let mut acts = MotionActs::default();
+    for (c, chunk) in windows.chunks(batch).enumerate() {
+        let b = chunk.len();
+        let mut mb = MotionBatch::new(b);
+        let mut tb = text.batch(b);
+        for (i, &(seq, start)) in chunk.iter().enumerate() {
+            mb.set(i, &corpus.poses(seq)[start * POSE_DIM..(start + WINDOW) * POSE_DIM], norm);
+            text.fill(seq, None, i, &mut tb);
+        }
+        let mut x = vec![0.0f32; b * per];
+        for (i, xi) in x.chunks_exact_mut(per).enumerate() {
+            // Noise seeded by the window's position: independent of the batching.
+            InitRng::new(seed ^ ((c * batch + i) as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)).normal(xi, 1.0);
+        }
+        model.encode_text(store.values(), &TextInputs { tokens: &tb.tokens, mask: &tb.mask, len: tb.len }, b, &mut acts);
+        let sigma = vec![0.0f32; b];
+        flow::sample_euler(&mut x, steps, |x_s, s, v| {
+            let sigma: Vec<f32> = sigma.iter().map(|_| s).collect();
+            model.forward(store.values(), &MotionInputs { batch: b, history: &mb.history, noisy_future: x_s, sigma: &sigma }, &mut acts);
+            v.copy_from_slice(&acts.velocity);
+        });
+        for (i, &(seq, start)) in chunk.iter().enumerate() {
+            let last = &corpus.poses(seq)[(start + HISTORY - 1) * POSE_DIM..(start + HISTORY) * POSE_DIM];
+            norm.denormalize_future(last, &mut x[i * per..(i + 1) * per]);
+        }
+        out[c * batch * per..(c * batch + b) * per].copy_from_slice(&x);
+        progress(b);
+    }
+    out
+}
+
+/// The full evaluation: baselines and the model at each step count.
+pub fn evaluate(
+    model: &MotionExpert,
+    store: &ParamStore,
+    corpus: &Corpus,
+    text: &TextTable,
+    norm: &Normalizer,
+    opts: &EvalOptions,
+    progress: &mut dyn FnMut(usize),
+) -> EvalReport {
+    let windows = heldout_windows(corpus, opts.stride, opts.max_windows);
+    let mut seqs: Vec<usize> = windows.iter().map(|w| w.0).collect();
+    seqs.dedup();
+    let truth: Vec<&[f32]> = windows.iter().map(|&(s, st)| &corpus.poses(s)[st * POSE_DIM..(st + WINDOW) * POSE_DIM]).collect();
+    let score = |pred_of: &dyn Fn(usize) -> Vec<f32>| -> (f64, f64) {
+        let n = windows.len().max(1) as f64;
+        let (mut a, mut b) = (0.0, 0.0);
+        for (i, t) in truth.iter().enumerate() {
+            let pred = pred_of(i);
+            let fut = &t[HISTORY * POSE_DIM..];
+            a += mpjre_degrees(&pred[..H16 * POSE_DIM], &fut[..H16 * POSE_DIM]);
+            b += mpjre_degrees(&pred, fut);
+        }
+        (a / n, b / n)
+    };
+    let (s16, s32) = score(&|i| static_future(&truth[i][..HISTORY * POSE_DIM]));
+    let (c16, c32) = score(&|i| constant_velocity_future(&truth[i][..HISTORY * POSE_DIM]));
+    let row = |method: String, h16: f64, h32: f64| MethodRow { method, h16, h32, reduction_h16: reduction(s16, h16), reduction_h32: reduction(s32, h32) };
+    let mut rows = vec![row("Static".into(), s16, s32), row("Constant velocity".into(), c16, c32)];
+    for &steps in &opts.steps {
+        let pred = sample_windows(model, store, corpus, text, norm, &windows, steps, opts.batch, opts.seed, progress);
+        let per = FUTURE * POSE_DIM;
+        let (m16, m32) = score(&|i| pred[i * per..(i + 1) * per].to_vec());
+        rows.push(row(format!("Motion Expert ({steps} steps)"), m16, m32));
+    }
+    EvalReport { sequences: seqs.len(), windows: windows.len(), stride: opts.stride, rows }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn baselines_are_exact_on_their_own_kind_of_motion() {
+        // Joint 4 turns at a constant 2 degrees per frame about a fixed axis: constant velocity
+        // predicts it exactly, Static falls behind by 2 degrees per future frame.
+        let axis = [0.6f32, 0.0, 0.8];
+        let mut window = vec![0.0f32; WINDOW * POSE_DIM];
+        for t in 0..WINDOW {
+            let ang = (t as f32 * 2.0).to_radians();
+            for c in 0..3 {
+                window[t * POSE_DIM + 12 + c] = axis[c] * ang;
+            }
+        }
+        let (hist, fut) = window.split_at(HISTORY * POSE_DIM);
+        let cv = constant_velocity_future(hist);
+        assert!(mpjre_degrees(&cv, fut) < 1e-3);
+        let st = static_future(hist);
+        // Mean over 32 frames of 2k degrees (k = 1..32) on 1 of 21 joints.
+        let want = (1..=32).map(|k| 2.0 * k as f64).sum::<f64>() / 32.0 / 21.0;
+        assert!((mpjre_degrees(&st, fut) - want).abs() < 1e-2);
+    }
+}

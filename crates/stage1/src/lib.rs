@@ -1,0 +1,71 @@
+//! wbwam-stage1: Stage I of WholeBodyWAM, the Motion Expert pretrained on a motion corpus.
+//!
+//! - [`config`]: the `stage1.toml` file (model preset and overrides, data, optimization).
+//! - [`batch`]: normalization and the training/evaluation batches (windows + text tokens).
+//! - [`schedule`]: warmup then cosine with restarts.
+//! - [`checkpoint`]: checkpoint directories, written atomically.
+//! - [`train`]: the pretraining loop, resumable exactly.
+//! - [`eval`]: MPJRE on the held-out split against Static and constant velocity.
+//! - [`study`]: the scaling study over nested subsets.
+
+pub mod batch;
+pub mod checkpoint;
+pub mod config;
+pub mod eval;
+pub mod schedule;
+pub mod study;
+pub mod train;
+
+use std::path::PathBuf;
+
+/// Errors of Stage I.
+#[derive(Debug, thiserror::Error)]
+pub enum Stage1Error {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// File.
+        path: PathBuf,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// The config file is not valid.
+    #[error("{path}: {message}")]
+    Config {
+        /// File.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The corpus could not be opened or sampled.
+    #[error("corpus: {0}")]
+    Corpus(String),
+    /// The text embeddings are missing or stale.
+    #[error("text embeddings: {0}\n  (run `wbwam text embed --corpus DIR` first)")]
+    Text(String),
+    /// Parameters could not be read or written.
+    #[error(transparent)]
+    Params(#[from] wbwam_engine::params::ParamError),
+    /// A checkpoint is incomplete or does not fit.
+    #[error("checkpoint {path}: {message}")]
+    Checkpoint {
+        /// Directory.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// Training diverged.
+    #[error("loss is not finite at step {step}")]
+    NonFinite {
+        /// Step.
+        step: u64,
+    },
+}
+
+/// `Result` with [`Stage1Error`].
+pub type Result<T> = std::result::Result<T, Stage1Error>;
+
+pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Stage1Error {
+    let path = path.into();
+    move |source| Stage1Error::Io { path, source }
+}

@@ -1,0 +1,323 @@
+//! The pretraining loop: flow matching on corpus windows with AdamW, exactly resumable.
+//!
+//! Every random draw of step `k` (flow times, noise, text choices) comes from a generator
+//! seeded by `(seed, k)`, and the window sampler is replayed to the number of windows drawn,
+//! so a resumed run takes the same steps as an uninterrupted one.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::Serialize;
+use wbwam_corpus::sampler::{WindowSampler, FUTURE};
+use wbwam_corpus::store::Corpus;
+use wbwam_engine::optim::{clip_grad_norm, AdamW};
+use wbwam_engine::params::ParamStore;
+use wbwam_models::flow;
+use wbwam_models::init::InitRng;
+use wbwam_models::motion_expert::{MotionActs, MotionExpert, MotionInputs, MotionScratch, TextInputs};
+use wbwam_motion::skeleton::POSE_DIM;
+
+use crate::batch::{MotionBatch, Normalizer, TextBatch, TextTable};
+use crate::checkpoint::{self, TrainState};
+use crate::config::Stage1Config;
+use crate::eval::{evaluate, heldout_windows, EvalOptions, EvalReport};
+use crate::schedule::Schedule;
+use crate::{Result, Stage1Error};
+
+/// One optimizer step's figures.
+#[derive(Clone, Debug, Serialize)]
+pub struct StepReport {
+    /// Steps done after this one.
+    pub step: u64,
+    /// Flow-matching loss of the batch.
+    pub loss: f32,
+    /// Learning rate used.
+    pub lr: f32,
+    /// Gradient norm before clipping.
+    pub grad_norm: f32,
+    /// Steps per second since the run (or resume) started.
+    pub steps_per_s: f64,
+}
+
+/// A periodic held-out check.
+#[derive(Clone, Debug, Serialize)]
+pub struct HeldoutReport {
+    /// Step.
+    pub step: u64,
+    /// Flow-matching loss on fixed held-out windows, times and noise.
+    pub heldout_loss: f32,
+    /// Quick MPJRE table (4 Euler steps, a subset of the held-out windows).
+    pub mpjre: EvalReport,
+}
+
+/// What the loop reports as it goes.
+pub enum Event<'a> {
+    /// After every step.
+    Step(&'a StepReport),
+    /// After a held-out check.
+    Heldout(&'a HeldoutReport),
+    /// After a checkpoint was written.
+    Checkpoint(&'a Path),
+}
+
+/// A training run in memory.
+pub struct Trainer<'c> {
+    /// The run's config.
+    pub config: Stage1Config,
+    /// The model.
+    pub model: MotionExpert,
+    /// Its parameters.
+    pub store: ParamStore,
+    opt: AdamW,
+    corpus: &'c Corpus,
+    text: TextTable,
+    /// The pose normalization (from the corpus stats).
+    pub normalizer: Normalizer,
+    sampler: WindowSampler<'c>,
+    schedule: Schedule,
+    /// Steps done.
+    pub step: u64,
+    windows_drawn: u64,
+    acts: MotionActs,
+    scratch: MotionScratch,
+    batch: MotionBatch,
+    text_batch: TextBatch,
+    heldout: Vec<(usize, usize)>,
+}
+
+fn step_rng(seed: u64, step: u64) -> InitRng {
+    InitRng::new(seed ^ (step + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}
+
+impl<'c> Trainer<'c> {
+    /// A fresh run, or the continuation of the checkpoint in `resume`.
+    pub fn new(config: &Stage1Config, corpus: &'c Corpus, resume: Option<&Path>) -> Result<Trainer<'c>> {
+        let mc = config.model_config().map_err(|message| Stage1Error::Config { path: PathBuf::from("[model]"), message })?;
+        let text = TextTable::open(corpus, &config.data.encoder)?;
+        if text.dim() != mc.text_dim {
+            return Err(Stage1Error::Text(format!("encoder {} gives {}-d tokens, the model expects text_dim = {}", text.encoder(), text.dim(), mc.text_dim)));
+        }
+        let train_idx = corpus.subset(config.data.subset);
+        if train_idx.is_empty() {
+            return Err(Stage1Error::Corpus(format!("{}: subset {} % is empty (subsets: {:?})", corpus.dir().display(), config.data.subset, corpus.info().subset_percents)));
+        }
+        let t = &config.train;
+        let mut sampler = WindowSampler::new(corpus, &train_idx, t.seed).map_err(|e| Stage1Error::Corpus(e.to_string()))?;
+        let mut store = ParamStore::new();
+        let model = MotionExpert::new(mc, &mut store);
+        let (opt, normalizer, step, windows_drawn) = match resume {
+            None => {
+                model.init(&mut store, t.seed);
+                let normalizer = Normalizer::fit(corpus, &train_idx, config.data.future, t.seed)?;
+                (AdamW::new(store.len(), t.betas[0], t.betas[1], t.weight_decay), normalizer, 0, 0)
+            }
+            Some(dir) => {
+                let ck = checkpoint::load(dir)?;
+                if ck.model_config != model.config {
+                    return Err(Stage1Error::Checkpoint { path: dir.to_path_buf(), message: "its model config differs from this run's".into() });
+                }
+                store = ck.store;
+                let opt = checkpoint::load_optimizer(dir, store.len())?;
+                for _ in 0..ck.state.windows_drawn {
+                    sampler.sample();
+                }
+                (opt, ck.normalizer, ck.state.step, ck.state.windows_drawn)
+            }
+        };
+        let schedule = Schedule::new(t.lr, t.steps, t.warmup, t.restart_period, t.min_lr_ratio);
+        let heldout = heldout_windows(corpus, 16, Some(t.eval_windows));
+        Ok(Trainer {
+            config: config.clone(),
+            model,
+            store,
+            opt,
+            corpus,
+            text_batch: text.batch(t.batch),
+            text,
+            normalizer,
+            sampler,
+            schedule,
+            step,
+            windows_drawn,
+            acts: MotionActs::default(),
+            scratch: MotionScratch::default(),
+            batch: MotionBatch::new(t.batch),
+            heldout,
+        })
+    }
+
+    /// Draws the step's batch, noise and times; returns (x_s, target, sigma).
+    fn prepare(&mut self, rng: &mut InitRng) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let b = self.config.train.batch;
+        for i in 0..b {
+            let w = self.sampler.sample();
+            self.batch.set(i, w.poses, &self.normalizer);
+            let choice = rng.below(u32::MAX);
+            self.text.fill(w.seq, Some(choice), i, &mut self.text_batch);
+        }
+        self.windows_drawn += b as u64;
+        let per = FUTURE * POSE_DIM;
+        let sigma: Vec<f32> = (0..b).map(|_| flow::shift_time(rng.unit(), self.config.train.time_shift)).collect();
+        let mut eps = vec![0.0f32; b * per];
+        rng.normal(&mut eps, 1.0);
+        let (mut x_s, mut target) = (vec![0.0f32; b * per], vec![0.0f32; b * per]);
+        for i in 0..b {
+            let r = i * per..(i + 1) * per;
+            flow::interpolate(&self.batch.future[r.clone()], &eps[r.clone()], sigma[i], &mut x_s[r.clone()]);
+            flow::target(&self.batch.future[r.clone()], &eps[r.clone()], &mut target[r]);
+        }
+        (x_s, target, sigma)
+    }
+
+    /// Loss, and gradients into the store when `backward`.
+    fn loss(&mut self, x_s: &[f32], target: &[f32], sigma: &[f32], b: usize, backward: bool, history: &[f32], text: &TextBatch) -> f32 {
+        let p = self.store.values();
+        self.model.encode_text(p, &TextInputs { tokens: &text.tokens, mask: &text.mask, len: text.len }, b, &mut self.acts);
+        self.model.forward(p, &MotionInputs { batch: b, history, noisy_future: x_s, sigma }, &mut self.acts);
+        let mut d_vel = vec![0.0f32; target.len()];
+        let loss = flow::mse_with_grad(&self.acts.velocity, target, &mut d_vel);
+        if backward {
+            self.store.zero_grad();
+            let (p, mut g) = self.store.split();
+            self.model.backward(p, &mut g, &self.acts, &d_vel, &mut self.scratch);
+        }
+        loss
+    }
+
+    /// One optimizer step.
+    pub fn train_step(&mut self, started: Instant, steps_at_start: u64) -> Result<StepReport> {
+        let mut rng = step_rng(self.config.train.seed, self.step);
+        let (x_s, target, sigma) = self.prepare(&mut rng);
+        let b = self.config.train.batch;
+        let history = std::mem::take(&mut self.batch.history);
+        let text = std::mem::take(&mut self.text_batch);
+        let loss = self.loss(&x_s, &target, &sigma, b, true, &history, &text);
+        self.batch.history = history;
+        self.text_batch = text;
+        if !loss.is_finite() {
+            return Err(Stage1Error::NonFinite { step: self.step });
+        }
+        let grad_norm = clip_grad_norm(&mut self.store.grad, self.config.train.clip);
+        let lr = self.schedule.at(self.step);
+        self.opt.update(&mut self.store.data, &self.store.grad, lr);
+        self.step += 1;
+        let elapsed = started.elapsed().as_secs_f64().max(1e-9);
+        Ok(StepReport { step: self.step, loss, lr, grad_norm, steps_per_s: (self.step - steps_at_start) as f64 / elapsed })
+    }
+
+    /// Flow loss on fixed held-out windows with fixed times and noise (comparable across steps).
+    pub fn heldout_loss(&mut self) -> f32 {
+        let windows = self.heldout.clone();
+        if windows.is_empty() {
+            return f32::NAN;
+        }
+        let per = FUTURE * POSE_DIM;
+        let (mut total, mut count) = (0.0f64, 0usize);
+        for (c, chunk) in windows.chunks(self.config.train.batch).enumerate() {
+            let b = chunk.len();
+            let mut mb = MotionBatch::new(b);
+            let mut tb = self.text.batch(b);
+            for (i, &(seq, start)) in chunk.iter().enumerate() {
+                mb.set(i, &self.corpus.poses(seq)[start * POSE_DIM..(start + 48) * POSE_DIM], &self.normalizer);
+                self.text.fill(seq, None, i, &mut tb);
+            }
+            let mut rng = InitRng::new(0xE7A1 + c as u64);
+            let sigma: Vec<f32> = (0..b).map(|i| (i as f32 + 0.5) / b as f32).collect();
+            let mut eps = vec![0.0f32; b * per];
+            rng.normal(&mut eps, 1.0);
+            let (mut x_s, mut target) = (vec![0.0f32; b * per], vec![0.0f32; b * per]);
+            for i in 0..b {
+                let r = i * per..(i + 1) * per;
+                flow::interpolate(&mb.future[r.clone()], &eps[r.clone()], sigma[i], &mut x_s[r.clone()]);
+                flow::target(&mb.future[r.clone()], &eps[r.clone()], &mut target[r]);
+            }
+            total += self.loss(&x_s, &target, &sigma, b, false, &mb.history, &tb) as f64 * b as f64;
+            count += b;
+        }
+        // The training batch's buffers were replaced by held-out sizes; restore on next step.
+        self.acts = MotionActs::default();
+        (total / count as f64) as f32
+    }
+
+    /// The periodic check: held-out loss and a quick 4-step MPJRE table.
+    pub fn heldout_check(&mut self) -> HeldoutReport {
+        let heldout_loss = self.heldout_loss();
+        let opts = EvalOptions { steps: vec![4], max_windows: Some(self.config.train.eval_windows), ..EvalOptions::default() };
+        let mpjre = evaluate(&self.model, &self.store, self.corpus, &self.text, &self.normalizer, &opts, &mut |_| {});
+        HeldoutReport { step: self.step, heldout_loss, mpjre }
+    }
+
+    /// Writes the checkpoint of the current step.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        let state = TrainState {
+            step: self.step,
+            seed: self.config.train.seed,
+            windows_drawn: self.windows_drawn,
+            encoder: self.text.encoder().to_string(),
+            corpus: self.corpus.dir().to_path_buf(),
+        };
+        checkpoint::save(dir, &self.config, &self.model, &self.store, &self.opt, &self.normalizer, &state)
+    }
+
+    /// The text table (for evaluation after training).
+    pub fn text(&self) -> &TextTable {
+        &self.text
+    }
+}
+
+/// Figures of a finished run.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainSummary {
+    /// Steps done.
+    pub steps: u64,
+    /// Loss of the last step.
+    pub final_loss: f32,
+    /// Wall-clock seconds of this invocation.
+    pub seconds: f64,
+    /// Checkpoint directory.
+    pub checkpoint: PathBuf,
+}
+
+/// Runs (or resumes) pretraining to `config.train.steps`, writing `metrics.jsonl` and the
+/// checkpoint under `config.train.out`.
+pub fn pretrain(config: &Stage1Config, corpus: &Corpus, resume: bool, on_event: &mut dyn FnMut(Event<'_>)) -> Result<TrainSummary> {
+    let out = &config.train.out;
+    std::fs::create_dir_all(out).map_err(crate::io_err(out))?;
+    let ck_dir = checkpoint::dir_of(out);
+    let metrics = out.join("metrics.jsonl");
+    let mut trainer = if resume {
+        let t = Trainer::new(config, corpus, Some(&ck_dir))?;
+        checkpoint::truncate_metrics(&metrics, t.step)?;
+        t
+    } else {
+        if metrics.exists() {
+            std::fs::remove_file(&metrics).map_err(crate::io_err(&metrics))?;
+        }
+        Trainer::new(config, corpus, None)?
+    };
+    let started = Instant::now();
+    let at_start = trainer.step;
+    let t = config.train.clone();
+    let mut last_loss = f32::NAN;
+    while trainer.step < t.steps {
+        let r = trainer.train_step(started, at_start)?;
+        last_loss = r.loss;
+        checkpoint::append_jsonl(&metrics, &serde_json::to_value(&r).expect("serializes"))?;
+        on_event(Event::Step(&r));
+        let done = trainer.step == t.steps;
+        if t.eval_every > 0 && (trainer.step % t.eval_every == 0 || done) {
+            let h = trainer.heldout_check();
+            let mut v = serde_json::json!({ "step": h.step, "heldout_loss": h.heldout_loss });
+            for row in &h.mpjre.rows {
+                v[format!("mpjre_h32/{}", row.method)] = serde_json::json!(row.h32);
+            }
+            checkpoint::append_jsonl(&metrics, &v)?;
+            on_event(Event::Heldout(&h));
+        }
+        if (t.checkpoint_every > 0 && trainer.step % t.checkpoint_every == 0) || done {
+            trainer.save(&ck_dir)?;
+            on_event(Event::Checkpoint(&ck_dir));
+        }
+    }
+    Ok(TrainSummary { steps: trainer.step, final_loss: last_loss, seconds: started.elapsed().as_secs_f64(), checkpoint: ck_dir })
+}

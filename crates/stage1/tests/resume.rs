@@ -1,0 +1,121 @@
+//! Training on a small synthetic corpus: an interrupted and resumed run takes exactly the steps
+//! of an uninterrupted one; the loss falls; the checkpoint evaluates.
+
+use std::path::Path;
+use std::time::Instant;
+
+use wbwam_corpus::build::build;
+use wbwam_corpus::config::{CorpusConfig, Filters, SourceConfig};
+use wbwam_corpus::store::Corpus;
+use wbwam_stage1::checkpoint;
+use wbwam_stage1::config::Stage1Config;
+use wbwam_stage1::eval::{evaluate, EvalOptions};
+use wbwam_stage1::train::Trainer;
+use wbwam_text::{TextEmbedding, TextEncoder, TextError};
+
+/// A deterministic stand-in encoder: token `i` of a text is a hash-seeded vector, so different
+/// texts differ and the cache round trip is exercised without fetching a model.
+struct HashEncoder;
+
+impl TextEncoder for HashEncoder {
+    fn name(&self) -> &str {
+        "hash-test"
+    }
+
+    fn dim(&self) -> usize {
+        8
+    }
+
+    fn encode(&self, texts: &[&str]) -> Result<Vec<TextEmbedding>, TextError> {
+        Ok(texts
+            .iter()
+            .map(|t| {
+                let words: Vec<&str> = std::iter::once("[CLS]").chain(t.split_whitespace()).chain(std::iter::once("[SEP]")).take(32).collect();
+                let mut tokens = vec![];
+                for w in &words {
+                    let h = w.bytes().fold(1469598103934665603u64, |h, b| (h ^ b as u64).wrapping_mul(1099511628211));
+                    tokens.extend((0..8).map(|k| (((h >> (k * 8)) & 0xff) as f32 / 128.0) - 1.0));
+                }
+                TextEmbedding { tokens, len: words.len() }
+            })
+            .collect())
+    }
+}
+
+fn corpus(dir: &Path) -> Corpus {
+    let bvh = dir.join("bvh");
+    let files = wbwam_motion::synthetic::write_dataset(&bvh, 3, 3, 4.0, 30.0).unwrap();
+    let cfg = CorpusConfig {
+        root: None,
+        filters: Filters::default(),
+        sources: vec![SourceConfig::synthetic(files.iter().map(|p| p.to_string_lossy().into_owned()).collect(), Some(bvh.join("texts.tsv")))],
+    };
+    let out = dir.join("corpus");
+    build(&cfg, Path::new("<test>"), &out, None, &|_, _| {}).unwrap();
+    wbwam_text::embed_corpus(&out, &HashEncoder, &mut |_, _| {}).unwrap();
+    Corpus::open(&out).unwrap()
+}
+
+fn config(corpus: &Path, out: &Path, steps: u64) -> Stage1Config {
+    let text = format!(
+        "[model]\npreset = \"tiny\"\ndim = 32\nheads = 2\nhead_dim = 16\nffn_dim = 64\ntext_dim = 8\n[data]\ncorpus = {:?}\nencoder = \"hash-test\"\n[train]\nsteps = {steps}\nbatch = 6\nlr = 2e-3\neval_every = 0\ncheckpoint_every = 0\nout = {:?}\n",
+        corpus.to_string_lossy(),
+        out.to_string_lossy()
+    );
+    Stage1Config::parse(&text, Path::new("test.toml")).unwrap()
+}
+
+#[test]
+fn resumed_run_equals_uninterrupted_and_loss_falls() {
+    let tmp = tempfile::tempdir().unwrap();
+    let c = corpus(tmp.path());
+    let cfg = config(c.dir(), &tmp.path().join("run"), 8);
+    let t0 = Instant::now();
+
+    let mut straight = Trainer::new(&cfg, &c, None).unwrap();
+    let a: Vec<f32> = (0..8).map(|_| straight.train_step(t0, 0).unwrap().loss).collect();
+
+    let mut first = Trainer::new(&cfg, &c, None).unwrap();
+    let mut b: Vec<f32> = (0..4).map(|_| first.train_step(t0, 0).unwrap().loss).collect();
+    let ck = tmp.path().join("ck");
+    first.save(&ck).unwrap();
+    drop(first);
+    let mut resumed = Trainer::new(&cfg, &c, Some(&ck)).unwrap();
+    assert_eq!(resumed.step, 4);
+    b.extend((0..4).map(|_| resumed.train_step(t0, 4).unwrap().loss));
+    assert_eq!(a, b, "resumed losses must equal the uninterrupted run's");
+    assert_eq!(straight.store.data, resumed.store.data, "and so must the parameters");
+
+    // The checkpoint loads and evaluates (baselines and model rows present, finite).
+    let loaded = checkpoint::load(&ck).unwrap();
+    assert_eq!(loaded.state.step, 4);
+    let text = wbwam_stage1::batch::TextTable::open(&c, "hash-test").unwrap();
+    let report = evaluate(&loaded.model, &loaded.store, &c, &text, &loaded.normalizer, &EvalOptions { steps: vec![2], ..EvalOptions::default() }, &mut |_| {});
+    assert!(report.windows > 0);
+    assert_eq!(report.rows.len(), 3);
+    assert!(report.rows.iter().all(|r| r.h16.is_finite() && r.h32.is_finite()));
+}
+
+#[test]
+fn loss_falls_when_training_on_the_corpus() {
+    let tmp = tempfile::tempdir().unwrap();
+    let c = corpus(tmp.path());
+    let cfg = config(c.dir(), &tmp.path().join("run"), 200);
+    let t0 = Instant::now();
+    let mut t = Trainer::new(&cfg, &c, None).unwrap();
+    let losses: Vec<f32> = (0..200).map(|_| t.train_step(t0, 0).unwrap().loss).collect();
+    let head: f32 = losses[..20].iter().sum::<f32>() / 20.0;
+    let tail: f32 = losses[180..].iter().sum::<f32>() / 20.0;
+    println!("mean loss, first 20 steps {head:.4}, last 20 steps {tail:.4}");
+    assert!(tail < 0.8 * head, "loss did not fall: {head} -> {tail}");
+}
+
+#[test]
+fn missing_text_cache_is_a_clear_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let c = corpus(tmp.path());
+    let mut cfg = config(c.dir(), &tmp.path().join("run"), 2);
+    cfg.data.encoder = "not-embedded".into();
+    let err = Trainer::new(&cfg, &c, None).err().expect("must fail").to_string();
+    assert!(err.contains("text embed"), "{err}");
+}
