@@ -32,13 +32,13 @@ enum Command {
     /// The main job on built-in data: synthetic source -> corpus -> text embeddings -> pretrain `tiny` -> MPJRE table.
     Demo {
         /// Pretraining steps of the tiny Motion Expert.
-        #[arg(long, default_value_t = 1500)]
+        #[arg(long, default_value_t = 3000)]
         steps: u64,
         /// Output folder.
         #[arg(long, default_value = "wbwam-demo")]
         out: PathBuf,
         /// Clips per motion kind (walk, reach, squat, wave).
-        #[arg(long, default_value_t = 8)]
+        #[arg(long, default_value_t = 32)]
         clips: usize,
         /// Seed of the procedural source.
         #[arg(long, default_value_t = 0)]

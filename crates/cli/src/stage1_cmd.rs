@@ -44,6 +44,10 @@ pub enum EvalCmd {
         /// Also write the table as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Scales of the starting noise, comma separated; each gives rows (1: a true sample of
+        /// the flow; 0: the deterministic path from the noise's mean).
+        #[arg(long, value_delimiter = ',', default_values_t = [1.0f32, 0.0])]
+        noise_scales: Vec<f32>,
     },
 }
 
@@ -115,7 +119,7 @@ pub fn run_eval(ck_dir: &Path, corpus: Option<&Path>, opts: &EvalOptions, json: 
     let corpus = Corpus::open(&corpus_dir).with_context(|| format!("opening corpus {}", corpus_dir.display()))?;
     let text = TextTable::open(&corpus, &ck.state.encoder)?;
     let windows = wbwam_stage1::eval::heldout_windows(&corpus, opts.stride, opts.max_windows).len();
-    let bar = ProgressBar::new((windows * opts.steps.len()) as u64);
+    let bar = ProgressBar::new((windows * opts.steps.len() * opts.noise_scales.len()) as u64);
     bar.set_style(ProgressStyle::with_template("sampling [{bar:30}] {pos}/{len} windows (eta {eta})").unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));
     let report = evaluate(&ck.model, &ck.store, &corpus, &text, &ck.normalizer, opts, &mut |n| bar.inc(n as u64));
     bar.finish_and_clear();
@@ -138,8 +142,8 @@ pub fn pretrain_cmd(args: &PretrainArgs) -> Result<()> {
 /// `wbwam eval ...`.
 pub fn eval_cmd(cmd: &EvalCmd) -> Result<()> {
     match cmd {
-        EvalCmd::Motion { checkpoint, corpus, steps, max_windows, json } => {
-            let opts = EvalOptions { steps: steps.clone(), max_windows: *max_windows, ..EvalOptions::default() };
+        EvalCmd::Motion { checkpoint, corpus, steps, max_windows, json, noise_scales } => {
+            let opts = EvalOptions { steps: steps.clone(), max_windows: *max_windows, noise_scales: noise_scales.clone(), ..EvalOptions::default() };
             run_eval(checkpoint, corpus.as_deref(), &opts, json.as_deref())?;
             Ok(())
         }

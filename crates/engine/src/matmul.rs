@@ -111,7 +111,45 @@ pub unsafe fn matmul_strided(
         }
         return;
     }
-    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+    // Split the output's longer side into one block per thread, each a single-threaded gemm:
+    // one fork-join per product instead of gemm's one per (k, n) cache block, which with two
+    // cores left the dW shapes (256 x 3072 x 256) no faster than one thread.
+    let tasks = if threads > 1 && (m * n).saturating_mul(k) >= SPLIT_MIN_WORK { threads } else { 1 };
+    if tasks == 1 {
+        gemm_single(m, k, n, a, a_strides, b, b_strides, c, ldc, beta);
+        return;
+    }
+    use rayon::prelude::*;
+    let split_rows = m >= n;
+    let len = if split_rows { m } else { n };
+    let block = len.div_ceil(tasks).next_multiple_of(16).min(len);
+    let (a, b, c) = (a as usize, b as usize, crate::parallel::SyncPtr(c));
+    (0..len.div_ceil(block)).into_par_iter().for_each(|t| {
+        let (start, size) = (t * block, block.min(len - t * block));
+        let (a, b) = (a as *const f32, b as *const f32);
+        // SAFETY: each block is a sub-matrix of the caller's product (in bounds by the caller's
+        // contract) and writes only its own rows (or columns) of c.
+        unsafe {
+            if split_rows {
+                let a = a.offset(start as isize * a_strides.row);
+                gemm_single(size, k, n, a, a_strides, b, b_strides, c.ptr().add(start * ldc), ldc, beta);
+            } else {
+                let b = b.offset(start as isize * b_strides.col);
+                gemm_single(m, k, size, a, a_strides, b, b_strides, c.ptr().add(start), ldc, beta);
+            }
+        }
+    });
+}
+
+/// Products below this many multiply-adds stay on one thread in [`matmul_strided`].
+const SPLIT_MIN_WORK: usize = 1 << 21;
+
+/// One single-threaded `gemm` call; `c` row-major with leading dimension `ldc`.
+///
+/// # Safety
+/// As [`matmul_strided`].
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_single(m: usize, k: usize, n: usize, a: *const f32, sa: Strides, b: *const f32, sb: Strides, c: *mut f32, ldc: usize, beta: f32) {
     gemm::gemm(
         m,
         n,
@@ -121,17 +159,17 @@ pub unsafe fn matmul_strided(
         ldc as isize,
         beta != 0.0,
         a,
-        a_strides.col,
-        a_strides.row,
+        sa.col,
+        sa.row,
         b,
-        b_strides.col,
-        b_strides.row,
+        sb.col,
+        sb.row,
         beta,
         1.0,
         false,
         false,
         false,
-        parallelism,
+        gemm::Parallelism::None,
     );
 }
 
@@ -290,24 +328,49 @@ mod avx512 {
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
     pub unsafe fn gemm_nt(m: usize, n: usize, k: usize, a: *const f32, lda: usize, b: *const f32, ldb: usize, c: *mut f32, ldc: usize, bias: *const f32, acc: bool) {
-        let t = Tile { k, lda, ldb, ldc, acc };
-        // `b`'s column tile outermost: its 4 rows (4 k floats) stay in L1 while every row of
-        // `a` passes, so the weight streams from memory once.
+        // Blocks of KC along k: a 4-row tile of `b` is then 8 KiB and stays in L1 while all of
+        // `a` passes (with k = 2048 whole rows it was evicted: 157 against 192 GFLOP/s). The
+        // first block writes c (with the bias), the next ones add to it.
+        let mut kb = 0;
+        while kb < k {
+            let kc = KC.min(k - kb);
+            let first = kb == 0;
+            let t = Tile { k: kc, lda, ldb, ldc, acc: acc || !first };
+            block(m, n, &t, a.add(kb), b.add(kb), c, if first { bias } else { std::ptr::null() });
+            kb += kc;
+        }
+    }
+
+    /// Floats of `k` per block of [`gemm_nt`].
+    const KC: usize = 512;
+
+    /// One k-block of [`gemm_nt`]: every tile of `c` over `t.k` floats of `a`'s and `b`'s rows.
+    #[inline(always)]
+    unsafe fn block(m: usize, n: usize, t: &Tile, a: *const f32, b: *const f32, c: *mut f32, bias: *const f32) {
+        // `b`'s column tile outermost: its 4 rows stay in L1 while every row of `a` passes, so
+        // the weight streams from memory once.
         let mut j = 0;
         while j < n {
             let nr = NR.min(n - j);
-            let (bj, cj, biasj) = (b.add(j * ldb), c.add(j), if bias.is_null() { bias } else { bias.add(j) });
+            let (bj, cj, biasj) = (b.add(j * t.ldb), c.add(j), if bias.is_null() { bias } else { bias.add(j) });
+            // Row tile q prefetches row q of the next column tile (one line per step; tiles
+            // past the next tile's rows re-touch this tile's first row, in L1 already), so the
+            // weight, which streams from memory, arrives spread over the tile instead of in one
+            // burst at its start (48 x 512 x 512 from memory: 135 -> 155 GFLOP/s).
+            let next_rows = NR.min(n - j - nr);
             let mut i = 0;
             while i < m {
                 let mr = MR.min(m - i);
-                let (ai, ci) = (a.add(i * lda), cj.add(i * ldc));
+                let (ai, ci) = (a.add(i * t.lda), cj.add(i * t.ldc));
+                let ti = i / MR;
+                let pf = if ti < next_rows { b.add((j + nr + ti) * t.ldb) } else { bj };
                 macro_rules! go {
                     ($($r:literal),*) => {
                         match (mr, nr) {
-                            $(($r, 4) => t.run::<$r, 4>(ai, bj, ci, biasj),
-                              ($r, 3) => t.run::<$r, 3>(ai, bj, ci, biasj),
-                              ($r, 2) => t.run::<$r, 2>(ai, bj, ci, biasj),
-                              ($r, _) => t.run::<$r, 1>(ai, bj, ci, biasj),)*
+                            $(($r, 4) => t.run::<$r, 4>(ai, bj, ci, biasj, pf),
+                              ($r, 3) => t.run::<$r, 3>(ai, bj, ci, biasj, pf),
+                              ($r, 2) => t.run::<$r, 2>(ai, bj, ci, biasj, pf),
+                              ($r, _) => t.run::<$r, 1>(ai, bj, ci, biasj, pf),)*
                             _ => unreachable!("tile rows are 1..=6"),
                         }
                     };
@@ -329,12 +392,14 @@ mod avx512 {
     }
 
     impl Tile {
-        /// One `R x C` output tile at `c`, from `R` rows at `a` and `C` rows at `b`.
+        /// One `R x C` output tile at `c`, from `R` rows at `a` and `C` rows at `b`, prefetching
+        /// the row at `pf` (`k` floats) on the way.
         #[inline(always)]
-        unsafe fn run<const R: usize, const C: usize>(&self, a: *const f32, b: *const f32, c: *mut f32, bias: *const f32) {
+        unsafe fn run<const R: usize, const C: usize>(&self, a: *const f32, b: *const f32, c: *mut f32, bias: *const f32, pf: *const f32) {
             let mut sum = [[_mm512_setzero_ps(); C]; R];
             let mut p = 0;
             while p + 16 <= self.k {
+                _mm_prefetch::<_MM_HINT_T0>(pf.add(p) as *const i8);
                 let bv: [__m512; C] = std::array::from_fn(|jj| _mm512_loadu_ps(b.add(jj * self.ldb + p)));
                 for (ii, row) in sum.iter_mut().enumerate() {
                     let av = _mm512_loadu_ps(a.add(ii * self.lda + p));
@@ -507,6 +572,21 @@ mod tests {
                 for (x, y) in c.iter().zip(&want) {
                     assert!((x - 2.0 * y).abs() < 1e-5);
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn threaded_split_matches_naive() {
+        // Above the split threshold: rows split (m >= n) and columns split (m < n).
+        for (m, k, n) in [(150, 130, 120), (40, 300, 200)] {
+            let a: Vec<f32> = (0..m * k).map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.1).collect();
+            let b: Vec<f32> = (0..k * n).map(|i| ((i * 17 % 7) as f32 - 3.0) * 0.2).collect();
+            let want = naive(m, k, n, &a, true, &b, false);
+            let mut c = vec![1.0f32; m * n];
+            matmul(m, k, n, &a, Layout::Transposed, &b, Layout::Plain, &mut c, 0.0, 3);
+            for (x, y) in c.iter().zip(&want) {
+                assert!((x - y).abs() < 1e-3, "{m}x{k}x{n}: {x} vs {y}");
             }
         }
     }

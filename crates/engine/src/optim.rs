@@ -38,31 +38,70 @@ impl AdamW {
         let step_size = (lr as f64 / bc1) as f32;
         let bc2_sqrt = bc2.sqrt() as f32;
         let decay = 1.0 - lr * wd;
+        let h = Hyper { b1, b2, eps, step_size, bc2_sqrt, decay };
         params
             .par_chunks_mut(CHUNK)
             .zip(grads.par_chunks(CHUNK))
             .zip(self.m.par_chunks_mut(CHUNK))
             .zip(self.v.par_chunks_mut(CHUNK))
-            .for_each(|(((p, g), m), v)| {
-                for i in 0..p.len() {
-                    p[i] *= decay;
-                    m[i] = b1 * m[i] + (1.0 - b1) * g[i];
-                    v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
-                    let denom = v[i].sqrt() / bc2_sqrt + eps;
-                    p[i] -= step_size * m[i] / denom;
-                }
-            });
+            .for_each(|(((p, g), m), v)| adamw_chunk(p, g, m, v, &h));
+    }
+}
+
+/// The per-step constants of [`AdamW::update`].
+struct Hyper {
+    b1: f32,
+    b2: f32,
+    eps: f32,
+    step_size: f32,
+    bc2_sqrt: f32,
+    decay: f32,
+}
+
+crate::simd::multiversion! {
+    /// One chunk of [`AdamW::update`], fused in one pass over the four buffers.
+    fn adamw_chunk(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], h: &Hyper) {
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *p *= h.decay;
+            *m = h.b1 * *m + (1.0 - h.b1) * g;
+            *v = h.b2 * *v + (1.0 - h.b2) * g * g;
+            let denom = v.sqrt() / h.bc2_sqrt + h.eps;
+            *p -= h.step_size * *m / denom;
+        }
+    }
+}
+
+crate::simd::multiversion! {
+    /// Sum of squares of a chunk, in f64 over 8 lanes (vectorizes; f64 keeps the 7 M-term
+    /// global norm exact to f32 precision).
+    fn sum_squares(x: &[f32]) -> f64 {
+        let mut acc = [0.0f64; 8];
+        let chunks = x.chunks_exact(8);
+        let tail: f64 = chunks.remainder().iter().map(|&g| (g as f64) * (g as f64)).sum();
+        for c in chunks {
+            for l in 0..8 {
+                acc[l] += (c[l] as f64) * (c[l] as f64);
+            }
+        }
+        acc.iter().sum::<f64>() + tail
+    }
+}
+
+crate::simd::multiversion! {
+    /// `x *= coef` over a chunk.
+    fn scale_chunk(x: &mut [f32], coef: f32) {
+        x.iter_mut().for_each(|g| *g *= coef);
     }
 }
 
 /// Scales `grads` so their global L2 norm is at most `max_norm` (torch's `clip_grad_norm_`,
 /// coefficient `max_norm / (norm + 1e-6)` clamped to 1). Returns the norm before clipping.
 pub fn clip_grad_norm(grads: &mut [f32], max_norm: f32) -> f32 {
-    let sq: f64 = grads.par_chunks(CHUNK).map(|c| c.iter().map(|g| (*g as f64) * (*g as f64)).sum::<f64>()).sum();
+    let sq: f64 = grads.par_chunks(CHUNK).map(sum_squares).sum();
     let norm = sq.sqrt() as f32;
     let coef = max_norm / (norm + 1e-6);
     if coef < 1.0 {
-        grads.par_chunks_mut(CHUNK).for_each(|c| c.iter_mut().for_each(|g| *g *= coef));
+        grads.par_chunks_mut(CHUNK).for_each(|c| scale_chunk(c, coef));
     }
     norm
 }

@@ -33,14 +33,27 @@ impl Rope {
     }
 
     /// Rotates `x (batch * positions, heads * hd)` in place; `inverse` rotates by minus the angle
-    /// (the backward pass, since the rotation is orthogonal).
+    /// (the backward pass, since the rotation is orthogonal). Rows go over the rayon pool only
+    /// when there are enough of them to pay for the fork-join.
     pub fn apply(&self, x: &mut [f32], heads: usize, inverse: bool) {
-        let (hd, half, t) = (self.head_dim, self.head_dim / 2, self.positions);
-        let inner = heads * hd;
+        let inner = heads * self.head_dim;
+        let rows_per_task = crate::parallel::rows_per_task(x.len() / inner, inner);
+        if x.len() < crate::parallel::PAR_MIN {
+            rotate_rows(self, x, 0, heads, inverse);
+        } else {
+            x.par_chunks_mut(rows_per_task * inner).enumerate().for_each(|(i, chunk)| rotate_rows(self, chunk, i * rows_per_task, heads, inverse));
+        }
+    }
+}
+
+crate::simd::multiversion! {
+    /// Rotates whole rows `x (rows, heads * hd)` whose first row is row `first` of the batch.
+    fn rotate_rows(rope: &Rope, x: &mut [f32], first: usize, heads: usize, inverse: bool) {
+        let (hd, half, t) = (rope.head_dim, rope.head_dim / 2, rope.positions);
         let sign = if inverse { -1.0f32 } else { 1.0 };
-        x.par_chunks_mut(inner).enumerate().for_each(|(row, xr)| {
-            let pos = row % t;
-            let (c, s) = (&self.cos[pos * half..(pos + 1) * half], &self.sin[pos * half..(pos + 1) * half]);
+        for (r, xr) in x.chunks_exact_mut(heads * hd).enumerate() {
+            let pos = (first + r) % t;
+            let (c, s) = (&rope.cos[pos * half..(pos + 1) * half], &rope.sin[pos * half..(pos + 1) * half]);
             for h in xr.chunks_exact_mut(hd) {
                 let (x1, x2) = h.split_at_mut(half);
                 for j in 0..half {
@@ -50,7 +63,7 @@ impl Rope {
                     x2[j] = b * c[j] + a * sn;
                 }
             }
-        });
+        }
     }
 }
 

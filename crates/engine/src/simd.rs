@@ -51,7 +51,8 @@ pub(crate) use multiversion;
 
 /// `exp(x)` in f32 (Cephes `expf`: range reduction by ln 2, degree-5 polynomial), within 2 ulp
 /// on [-87, 88]; inputs below -87.3 give 0 (as the softmax of a masked key needs), above 88.7
-/// they saturate. Rounding uses the 1.5 * 2^23 trick instead of `round`, which would be a call.
+/// they saturate. Rounding uses the 1.5 * 2^23 trick instead of `round`, which would be a call
+/// on baseline x86-64.
 #[inline(always)]
 #[allow(clippy::excessive_precision)] // the published coefficients, as given
 pub fn exp(x: f32) -> f32 {
@@ -61,7 +62,11 @@ pub fn exp(x: f32) -> f32 {
     const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23
     let under = x < -87.336_54;
     let x = x.clamp(-87.336_54, 88.722_83);
-    let n = (x * LOG2E + ROUND) - ROUND;
+    // t holds round(x log2 e) in its low mantissa bits; reading them through the bit pattern
+    // (not `as i32`, whose saturation LLVM scalarizes) keeps the whole function vectorized.
+    let t = x * LOG2E + ROUND;
+    let n = t - ROUND;
+    let ni = t.to_bits() as i32 - ROUND.to_bits() as i32;
     let r = x - n * LN2_HI - n * LN2_LO;
     let mut p = 1.987_569_1e-4f32;
     p = p * r + 1.398_199_9e-3;
@@ -72,7 +77,6 @@ pub fn exp(x: f32) -> f32 {
     let y = p * r * r + r + 1.0;
     // 2^n by building the exponent bits; n is in [-126, 128] here, so split it in two halves to
     // stay inside the normal range at both ends.
-    let ni = n as i32;
     let h = ni >> 1;
     let s1 = f32::from_bits(((h + 127) as u32) << 23);
     let s2 = f32::from_bits(((ni - h + 127) as u32) << 23);

@@ -56,7 +56,7 @@ pub struct BvhJoint {
 impl BvhJoint {
     /// The joint's three rotation channels in file order, as (index within a motion line, axis);
     /// `None` unless it has exactly three (the parser allows only zero or three). Resolve this once
-    /// per file and pass it to [`euler_rotation`] per frame.
+    /// per file and pass it to [`apply_euler`] per frame.
     pub fn rotation_channels(&self) -> Option<[(usize, Axis); 3]> {
         self.rotation_order?;
         let mut out = [(0, Axis::X); 3];
@@ -71,13 +71,16 @@ impl BvhJoint {
     }
 }
 
-/// The rotation of three Euler channels of a motion line (degrees), composed in file order.
-pub fn euler_rotation(frame: &[f32], channels: &[(usize, Axis); 3]) -> Quat {
+/// `q * R`, where `R` is the rotation of three Euler channels of a motion line (degrees), composed
+/// in file order. Applying the channels to `q` one axis at a time costs half of building `R` and
+/// multiplying.
+#[inline]
+pub fn apply_euler(q: Quat, frame: &[f32], channels: &[(usize, Axis); 3]) -> Quat {
     // Half-angle sines and cosines in f32: the values are f32 degrees already, and this is the hot
     // loop of canonicalization (three per joint and frame). All three come first so that no partial
     // product has to survive a libm call.
     let sc = channels.map(|(c, _)| (0.5 * frame[c].to_radians()).sin_cos());
-    let mut q = Quat::IDENTITY;
+    let mut q = q;
     for (&(_, axis), (s, c)) in channels.iter().zip(sc) {
         q = q.mul_axis(axis, s as f64, c as f64);
     }
@@ -126,7 +129,7 @@ impl Bvh {
 
     /// Local rotation of joint `j` in frame `t` (identity if the joint has no rotation channels).
     pub fn local_rotation(&self, j: usize, frame: &[f32]) -> Quat {
-        self.joints[j].rotation_channels().map_or(Quat::IDENTITY, |r| euler_rotation(frame, &r))
+        self.joints[j].rotation_channels().map_or(Quat::IDENTITY, |r| apply_euler(Quat::IDENTITY, frame, &r))
     }
 
     /// Local translation of joint `j` in frame `t`: its position channels where present, else OFFSET.

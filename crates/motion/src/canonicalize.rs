@@ -30,7 +30,7 @@
 //! Leading non-motion frames (an inserted T-pose, all-zero or frozen frames after it, the ramp out of
 //! the T-pose some converters add) are detected per file and dropped; see [`leading_non_motion`].
 
-use crate::bvh::{euler_rotation, Bvh};
+use crate::bvh::{apply_euler, Bvh};
 pub use crate::motion::CanonicalFrame;
 use crate::motion::{resample_steps, resampled_frames, CanonicalMotion, FramePair, CANONICAL_FPS};
 use crate::rig::{RigError, RigProfile};
@@ -232,8 +232,7 @@ impl Canonicalizer {
                 Some(p) => global[p],
                 None => self.world,
             };
-            // A joint without rotation channels takes its parent's rotation (skipping `* identity`).
-            global[c.joint] = c.rotation.map_or(parent, |r| parent * euler_rotation(values, &r));
+            global[c.joint] = c.rotation.map_or(parent, |r| apply_euler(parent, values, &r));
         }
         let mut trans = [0.0; 3];
         for (k, &j) in self.root_chain.iter().enumerate() {

@@ -33,11 +33,14 @@ pub struct EvalOptions {
     pub max_windows: Option<usize>,
     /// Seed of the sampling noise (window `i` always gets the same noise).
     pub seed: u64,
+    /// Standard deviations of the starting noise at s = 1 to score, each a row per step count
+    /// (1 = a true sample of the flow; 0 = the deterministic path from the noise's mean).
+    pub noise_scales: Vec<f32>,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        EvalOptions { steps: vec![4, 10], stride: 16, batch: 64, max_windows: None, seed: 0 }
+        EvalOptions { steps: vec![4, 10], stride: 16, batch: 64, max_windows: None, seed: 0, noise_scales: vec![1.0, 0.0] }
     }
 }
 
@@ -142,10 +145,11 @@ pub fn sample_windows(
     norm: &Normalizer,
     windows: &[(usize, usize)],
     steps: usize,
-    batch: usize,
-    seed: u64,
+    noise_scale: f32,
+    opts: &EvalOptions,
     progress: &mut dyn FnMut(usize),
 ) -> Vec<f32> {
+    let (batch, seed) = (opts.batch, opts.seed);
     let per = FUTURE * POSE_DIM;
     let mut out = vec![0.0f32; windows.len() * per];
     let mut acts = MotionActs::default();
@@ -160,7 +164,7 @@ pub fn sample_windows(
         let mut x = vec![0.0f32; b * per];
         for (i, xi) in x.chunks_exact_mut(per).enumerate() {
             // Noise seeded by the window's position: independent of the batching.
-            InitRng::new(seed ^ ((c * batch + i) as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)).normal(xi, 1.0);
+            InitRng::new(seed ^ ((c * batch + i) as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)).normal(xi, noise_scale);
         }
         model.encode_text(store.values(), &TextInputs { tokens: &tb.tokens, mask: &tb.mask, len: tb.len }, b, &mut acts);
         let sigma = vec![0.0f32; b];
@@ -208,11 +212,14 @@ pub fn evaluate(
     let (c16, c32) = score(&|i| constant_velocity_future(&truth[i][..HISTORY * POSE_DIM]));
     let row = |method: String, h16: f64, h32: f64| MethodRow { method, h16, h32, reduction_h16: reduction(s16, h16), reduction_h32: reduction(s32, h32) };
     let mut rows = vec![row("Static".into(), s16, s32), row("Constant velocity".into(), c16, c32)];
-    for &steps in &opts.steps {
-        let pred = sample_windows(model, store, corpus, text, norm, &windows, steps, opts.batch, opts.seed, progress);
-        let per = FUTURE * POSE_DIM;
-        let (m16, m32) = score(&|i| pred[i * per..(i + 1) * per].to_vec());
-        rows.push(row(format!("Motion Expert ({steps} steps)"), m16, m32));
+    for &noise_scale in &opts.noise_scales {
+        for &steps in &opts.steps {
+            let pred = sample_windows(model, store, corpus, text, norm, &windows, steps, noise_scale, opts, progress);
+            let per = FUTURE * POSE_DIM;
+            let (m16, m32) = score(&|i| pred[i * per..(i + 1) * per].to_vec());
+            let noise = if noise_scale == 1.0 { String::new() } else { format!(", noise x{noise_scale}") };
+            rows.push(row(format!("Motion Expert ({steps} steps{noise})"), m16, m32));
+        }
     }
     EvalReport { sequences: seqs.len(), windows: windows.len(), stride: opts.stride, rows }
 }

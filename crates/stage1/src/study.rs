@@ -41,18 +41,26 @@ pub fn scaling_study(base: &Stage1Config, corpus: &Corpus, percents: &[u32], eva
     Ok(rows)
 }
 
-/// The study as a Markdown table (MPJRE of the first step count, and Static for reference).
+/// The study as a Markdown table: Static and the model at 4 steps, sampled from true noise and
+/// from the noise's mean.
 pub fn study_table(rows: &[StudyRow]) -> String {
-    let mut s = String::from("| subset | train hours | train s | model H16 | model H32 | Static H32 | vs Static H16 | vs Static H32 |\n|---|---|---|---|---|---|---|---|\n");
+    let mut s = String::from(
+        "| subset | train hours | train s | Static H16 / H32 | model H16 / H32 (vs Static) | model, noise x0, H16 / H32 (vs Static) |\n|---|---|---|---|---|---|\n",
+    );
+    let cell = |m: Option<&crate::eval::MethodRow>| {
+        m.map_or("-".to_string(), |m| format!("{:.2} / {:.2} ({:+.1} % / {:+.1} %)", m.h16, m.h32, m.reduction_h16, m.reduction_h32))
+    };
     for r in rows {
-        let model = r.eval.rows.iter().find(|m| m.method.starts_with("Motion Expert"));
-        let st = r.eval.row("Static");
-        if let (Some(m), Some(st)) = (model, st) {
-            s += &format!(
-                "| {} % | {:.3} | {:.0} | {:.2} | {:.2} | {:.2} | {:+.1} % | {:+.1} % |\n",
-                r.percent, r.hours, r.train_seconds, m.h16, m.h32, st.h32, m.reduction_h16, m.reduction_h32
-            );
-        }
+        let st = r.eval.row("Static").map_or("-".to_string(), |m| format!("{:.2} / {:.2}", m.h16, m.h32));
+        s += &format!(
+            "| {} % | {:.3} | {:.0} | {} | {} | {} |\n",
+            r.percent,
+            r.hours,
+            r.train_seconds,
+            st,
+            cell(r.eval.row("Motion Expert (4 steps)")),
+            cell(r.eval.row("Motion Expert (4 steps, noise x0)"))
+        );
     }
     s
 }

@@ -242,7 +242,7 @@ impl<'c> Trainer<'c> {
     /// The periodic check: held-out loss and a quick 4-step MPJRE table.
     pub fn heldout_check(&mut self) -> HeldoutReport {
         let heldout_loss = self.heldout_loss();
-        let opts = EvalOptions { steps: vec![4], max_windows: Some(self.config.train.eval_windows), ..EvalOptions::default() };
+        let opts = EvalOptions { steps: vec![4], noise_scales: vec![1.0], max_windows: Some(self.config.train.eval_windows), ..EvalOptions::default() };
         let mpjre = evaluate(&self.model, &self.store, self.corpus, &self.text, &self.normalizer, &opts, &mut |_| {});
         HeldoutReport { step: self.step, heldout_loss, mpjre }
     }

@@ -90,7 +90,7 @@ fn resumed_run_equals_uninterrupted_and_loss_falls() {
     let loaded = checkpoint::load(&ck).unwrap();
     assert_eq!(loaded.state.step, 4);
     let text = wbwam_stage1::batch::TextTable::open(&c, "hash-test").unwrap();
-    let report = evaluate(&loaded.model, &loaded.store, &c, &text, &loaded.normalizer, &EvalOptions { steps: vec![2], ..EvalOptions::default() }, &mut |_| {});
+    let report = evaluate(&loaded.model, &loaded.store, &c, &text, &loaded.normalizer, &EvalOptions { steps: vec![2], noise_scales: vec![1.0], ..EvalOptions::default() }, &mut |_| {});
     assert!(report.windows > 0);
     assert_eq!(report.rows.len(), 3);
     assert!(report.rows.iter().all(|r| r.h16.is_finite() && r.h32.is_finite()));
