@@ -49,6 +49,14 @@ pub enum EvalCmd {
         #[arg(long, value_delimiter = ',', default_values_t = [1.0f32, 0.0])]
         noise_scales: Vec<f32>,
     },
+    /// Plot a run's metrics.jsonl (loss and held-out MPJRE over steps) as a PNG.
+    Curve {
+        /// RUN/metrics.jsonl.
+        metrics: PathBuf,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 /// `wbwam study ...`
@@ -88,7 +96,44 @@ pub fn run_pretrain(config: &Stage1Config, resume: bool, label: &str) -> Result<
     let summary = pretrain(config, &corpus, resume, &mut |e| on_event(&bar, e))?;
     bar.finish_and_clear();
     println!("{label}: {} steps in {:.0} s, final loss {:.4}, checkpoint {}", summary.steps, summary.seconds, summary.final_loss, summary.checkpoint.display());
+    let png = config.train.out.join("learning-curve.png");
+    write_learning_curve(&config.train.out.join("metrics.jsonl"), &png)?;
+    println!("{label}: learning curve {}", png.display());
     Ok(summary)
+}
+
+/// Plots `metrics.jsonl`: training loss (mean per 1 % of the steps) with the held-out loss, and the
+/// periodic held-out MPJRE at H32 of the model beside Static.
+fn write_learning_curve(metrics: &Path, png: &Path) -> Result<()> {
+    use wbwam_viz::curves::{render_curves, Panel, Series};
+    let text = std::fs::read_to_string(metrics).with_context(|| format!("reading {}", metrics.display()))?;
+    let rows: Vec<serde_json::Value> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+    let get = |r: &serde_json::Value, k: &str| r[k].as_f64();
+    let train: Vec<(f64, f64)> = rows.iter().filter_map(|r| Some((get(r, "step")?, get(r, "loss")?))).collect();
+    let bucket = (train.len() / 100).max(1);
+    let smoothed: Vec<(f64, f64)> = train.chunks(bucket).map(|c| (c[c.len() - 1].0, c.iter().map(|p| p.1).sum::<f64>() / c.len() as f64)).collect();
+    let series = |k: &str| -> Vec<(f64, f64)> { rows.iter().filter_map(|r| Some((get(r, "step")?, get(r, k)?))).collect() };
+    let panels = [
+        Panel {
+            title: "flow-matching loss".into(),
+            x_label: "step".into(),
+            series: vec![
+                Series { name: "train".into(), rgb: [31, 119, 180], points: smoothed },
+                Series { name: "held-out".into(), rgb: [214, 39, 40], points: series("heldout_loss") },
+            ],
+        },
+        Panel {
+            title: "held-out MPJRE H32 (deg)".into(),
+            x_label: "step".into(),
+            series: vec![
+                Series { name: "model, 4 steps".into(), rgb: [31, 119, 180], points: series("mpjre_h32/Motion Expert (4 steps)") },
+                Series { name: "Static".into(), rgb: [120, 120, 120], points: series("mpjre_h32/Static") },
+            ],
+        },
+    ];
+    let pm = render_curves(&panels)?;
+    wbwam_viz::save_png(&pm, png)?;
+    Ok(())
 }
 
 fn on_event(bar: &ProgressBar, e: Event<'_>) {
@@ -145,6 +190,11 @@ pub fn eval_cmd(cmd: &EvalCmd) -> Result<()> {
         EvalCmd::Motion { checkpoint, corpus, steps, max_windows, json, noise_scales } => {
             let opts = EvalOptions { steps: steps.clone(), max_windows: *max_windows, noise_scales: noise_scales.clone(), ..EvalOptions::default() };
             run_eval(checkpoint, corpus.as_deref(), &opts, json.as_deref())?;
+            Ok(())
+        }
+        EvalCmd::Curve { metrics, out } => {
+            write_learning_curve(metrics, out)?;
+            println!("learning curve: {}", out.display());
             Ok(())
         }
     }

@@ -342,7 +342,7 @@ mod avx512 {
     }
 
     /// Floats of `k` per block of [`gemm_nt`].
-    const KC: usize = 512;
+    const KC: usize = 256;
 
     /// One k-block of [`gemm_nt`]: every tile of `c` over `t.k` floats of `a`'s and `b`'s rows.
     #[inline(always)]

@@ -27,6 +27,25 @@ pub fn for_each_chunk(x: &[f32], y: &mut [f32], f: impl Fn(&[f32], &mut [f32]) +
     }
 }
 
+crate::simd::multiversion! {
+    fn add_chunk(a: &[f32], b: &[f32], out: &mut [f32]) {
+        for ((o, x), y) in out.iter_mut().zip(a).zip(b) {
+            *o = x + y;
+        }
+    }
+}
+
+/// `out = a + b` elementwise (over the shortest length), in parallel for long buffers.
+pub fn add(a: &[f32], b: &[f32], out: &mut [f32]) {
+    let n = a.len().min(b.len()).min(out.len());
+    let (a, b, out) = (&a[..n], &b[..n], &mut out[..n]);
+    if n < PAR_MIN {
+        add_chunk(a, b, out);
+    } else {
+        out.par_chunks_mut(CHUNK).zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK))).for_each(|(o, (a, b))| add_chunk(a, b, o));
+    }
+}
+
 /// Fills a buffer in parallel.
 pub fn fill(v: &mut [f32], value: f32) {
     v.par_chunks_mut(64 * 1024).for_each(|c| c.fill(value));

@@ -18,6 +18,7 @@ use wbwam_engine::norm::{
     gated_residual_backward, gated_residual_forward, layer_norm_affine_backward, layer_norm_affine_forward,
     layer_norm_modulated_backward, layer_norm_modulated_forward, rms_norm_backward, rms_norm_forward, Segments,
 };
+use wbwam_engine::parallel::add;
 use wbwam_engine::params::{Grads, ParamId, ParamStore, ParamValues};
 use wbwam_engine::rope::Rope;
 
@@ -220,8 +221,8 @@ impl Attention {
         self.o.forward(p, &a.o, n, &mut a.out);
     }
 
-    /// Backward: `dx += d(x)`; `dctx += d(ctx)` (the same buffer as `dx` for self-attention is
-    /// handled by the caller passing `None` and adding to `dx`). Consumes `d_out`.
+    /// Backward: writes `dx = d(x)` and adds `dctx += d(ctx)`; for self-attention (the context
+    /// is `x`) the caller passes `None` and both parts land in `dx`.
     #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
@@ -251,7 +252,7 @@ impl Attention {
         }
         rms_norm_backward(&scratch.dq, &a.q_lin, &a.q_rinv, n, inner, p.get(self.norm_q), &mut scratch.dq_lin, g.get(self.norm_q));
         rms_norm_backward(&scratch.dk, &kv.k_lin, &kv.k_rinv, m, inner, p.get(self.norm_k), &mut scratch.dk_lin, g.get(self.norm_k));
-        self.q.backward(p, g, x, n, &scratch.dq_lin, Some(dx), true);
+        self.q.backward(p, g, x, n, &scratch.dq_lin, Some(dx), false);
         match dctx {
             Some(dc) => {
                 self.k.backward(p, g, ctx, m, &scratch.dk_lin, Some(dc), true);
@@ -325,11 +326,10 @@ pub struct BlockContext<'a> {
     pub rope: &'a Rope,
 }
 
-/// Saved activations of one block (all `(batch * tokens, D)` unless noted).
+/// Saved activations of one block (all `(batch * tokens, D)` unless noted). The block's input
+/// is the previous block's `x_out` (or the token embedding), passed in, not copied.
 #[derive(Clone, Debug, Default)]
 pub struct BlockActs {
-    /// Block input.
-    pub x_in: Vec<f32>,
     ln1_xhat: Vec<f32>,
     ln1_rstd: Vec<f32>,
     h1: Vec<f32>,
@@ -359,7 +359,6 @@ impl BlockActs {
     fn ensure(&mut self, n: usize, d: &BlockDims) {
         let (dim, f) = (d.dim, d.ffn_dim);
         for (buf, len) in [
-            (&mut self.x_in, n * dim),
             (&mut self.ln1_xhat, n * dim),
             (&mut self.ln1_rstd, n),
             (&mut self.h1, n * dim),
@@ -412,22 +411,21 @@ impl DitBlock {
         self.cross_attn.key_values(p, c.ctx, c.batch * c.ctx_tokens, None, &mut a.cross_kv);
     }
 
-    /// Forward of `a.x_in` into `a.x_out`; `a.modulation` and `a.cross_kv` must be set.
-    pub fn forward(&self, p: ParamValues<'_>, c: &BlockContext<'_>, a: &mut BlockActs) {
+    /// Forward of `x_in (batch * tokens, D)` into `a.x_out`; `a.modulation` and `a.cross_kv`
+    /// must be set.
+    pub fn forward(&self, p: ParamValues<'_>, c: &BlockContext<'_>, x_in: &[f32], a: &mut BlockActs) {
         let d = self.dims;
         let n = c.batch * c.tokens;
         a.ensure(n, &d);
         let m = &a.modulation;
-        layer_norm_modulated_forward(&a.x_in, d.dim, d.eps, c.segments, &m.msa.shift, &m.msa.scale, &mut a.ln1_xhat, &mut a.ln1_rstd, &mut a.h1);
+        layer_norm_modulated_forward(x_in, d.dim, d.eps, c.segments, &m.msa.shift, &m.msa.scale, &mut a.ln1_xhat, &mut a.ln1_rstd, &mut a.h1);
         self.self_attn.key_values(p, &a.h1, n, Some(c.rope), &mut a.self_kv);
         self.self_attn.forward(p, &a.h1, c.batch, c.tokens, &a.self_kv, c.tokens, None, Some(c.rope), &mut a.self_attn);
-        gated_residual_forward(&a.x_in, &a.self_attn.out, d.dim, c.segments, &a.modulation.msa.gate, &mut a.x1);
+        gated_residual_forward(x_in, &a.self_attn.out, d.dim, c.segments, &a.modulation.msa.gate, &mut a.x1);
 
         layer_norm_affine_forward(&a.x1, n, d.dim, d.eps, p.get(self.norm2_weight), p.get(self.norm2_bias), &mut a.ln2_xhat, &mut a.ln2_rstd, &mut a.h2);
         self.cross_attn.forward(p, &a.h2, c.batch, c.tokens, &a.cross_kv, c.ctx_tokens, Some(c.ctx_mask), None, &mut a.cross_attn);
-        for ((o, x), y) in a.x2.iter_mut().zip(&a.x1).zip(&a.cross_attn.out) {
-            *o = x + y;
-        }
+        add(&a.x1, &a.cross_attn.out, &mut a.x2);
 
         let m = &a.modulation;
         layer_norm_modulated_forward(&a.x2, d.dim, d.eps, c.segments, &m.ffn.shift, &m.ffn.scale, &mut a.ln3_xhat, &mut a.ln3_rstd, &mut a.h3);
@@ -460,14 +458,12 @@ impl DitBlock {
         layer_norm_modulated_backward(&s.d_h, &a.ln3_xhat, &a.ln3_rstd, d.dim, c.segments, &m.ffn.scale, dx, &mut dm.ffn.shift, &mut dm.ffn.scale);
 
         // x2 = x1 + cross(LN_affine(x1)); dx now holds d(x2)
-        s.d_h.fill(0.0);
         self.cross_attn.backward(p, g, &a.h2, c.ctx, c.batch, c.tokens, &a.cross_kv, c.ctx_tokens, None, &a.cross_attn, dx, &mut s.d_h, Some(dctx), &mut s.attn);
         let (dw, db) = g.pair(self.norm2_weight, self.norm2_bias);
         layer_norm_affine_backward(&s.d_h, &a.ln2_xhat, &a.ln2_rstd, n, d.dim, p.get(self.norm2_weight), dx, dw, db);
 
         // x1 = x_in + gate_msa * self(h1); dx now holds d(x1)
         gated_residual_backward(dx, &a.self_attn.out, d.dim, c.segments, &m.msa.gate, &mut s.d_branch, &mut dm.msa.gate);
-        s.d_h.fill(0.0);
         self.self_attn.backward(p, g, &a.h1, &a.h1, c.batch, c.tokens, &a.self_kv, c.tokens, Some(c.rope), &a.self_attn, &s.d_branch, &mut s.d_h, None, &mut s.attn);
         layer_norm_modulated_backward(&s.d_h, &a.ln1_xhat, &a.ln1_rstd, d.dim, c.segments, &m.msa.scale, dx, &mut dm.msa.shift, &mut dm.msa.scale);
     }

@@ -174,6 +174,8 @@ pub struct MotionActs {
     frames: Vec<f32>,
     fp_pre: Vec<f32>,
     fp_act: Vec<f32>,
+    /// Token embedding `(B * tokens, D)`, the first block's input.
+    tokens: Vec<f32>,
     t_freq: Vec<f32>,
     te_pre: Vec<f32>,
     te_act: Vec<f32>,
@@ -275,6 +277,7 @@ impl MotionExpert {
             frames: vec![0.0; n * c.motion_dim],
             fp_pre: vec![0.0; n * d],
             fp_act: vec![0.0; n * d],
+            tokens: vec![0.0; n * d],
             t_freq: vec![0.0; 2 * batch * c.freq_dim],
             te_pre: vec![0.0; 2 * batch * d],
             te_act: vec![0.0; 2 * batch * d],
@@ -332,8 +335,7 @@ impl MotionExpert {
         // Tokens.
         self.frame_in.forward(p, &a.frames, n, &mut a.fp_pre);
         gelu_erf_forward(&a.fp_pre, &mut a.fp_act);
-        let x0 = &mut a.blocks[0].x_in;
-        x0.resize(n * d, 0.0);
+        let x0 = &mut a.tokens;
         self.frame_out.forward(p, &a.fp_act, n, x0);
         let (pos, typ) = (p.get(self.pos_emb), p.get(self.type_emb));
         for (r, row) in x0.chunks_exact_mut(d).enumerate() {
@@ -354,14 +356,12 @@ impl MotionExpert {
         let (ctx, mask, segs) = (std::mem::take(&mut a.ctx), std::mem::take(&mut a.mask), a.segments.clone());
         let bc = BlockContext { batch: b, tokens: t, segments: &segs, ctx: &ctx, ctx_tokens: a.text_len, ctx_mask: &mask, rope: &self.rope };
         for i in 0..c.depth {
-            if i > 0 {
-                let (prev, rest) = a.blocks.split_at_mut(i);
-                rest[0].x_in.clone_from(&prev[i - 1].x_out);
-            }
+            // Block i reads block i - 1's output in place (or the token embedding).
+            let (prev, rest) = a.blocks.split_at_mut(i);
+            let x_in = prev.last().map_or(&a.tokens, |b| &b.x_out);
             let blk = &self.blocks[i];
-            let ba = &mut a.blocks[i];
-            ba.modulation.from_table(p.get(blk.modulation), &a.e0, d);
-            blk.forward(p, &bc, ba);
+            rest[0].modulation.from_table(p.get(blk.modulation), &a.e0, d);
+            blk.forward(p, &bc, x_in, &mut rest[0]);
         }
         a.ctx = ctx;
         a.mask = mask;

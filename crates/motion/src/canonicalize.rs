@@ -32,7 +32,7 @@
 
 use crate::bvh::{apply_euler, Bvh};
 pub use crate::motion::CanonicalFrame;
-use crate::motion::{resample_steps, resampled_frames, CanonicalMotion, FramePair, CANONICAL_FPS};
+use crate::motion::{resample_frames, CanonicalMotion, FramePair, CANONICAL_FPS};
 use crate::rig::{RigError, RigProfile};
 use crate::rotation::{add, dot, norm, normalized, scale, sub, Axis, Quat, Vec3};
 use crate::skeleton::{rest_offsets, segment_child, JOINT_NAMES, NUM_SKELETON_JOINTS, PARENTS};
@@ -263,10 +263,11 @@ impl Canonicalizer {
         out
     }
 
-    /// A maker of frame `t` for [`FramePair`], with its own scratch space.
-    fn frames<'a>(&'a self, bvh: &'a Bvh) -> FramePair<impl FnMut(usize) -> CanonicalFrame + 'a> {
+    /// The file's frames from source frame `first` on, converted on demand: frame `t` of the pair
+    /// is source frame `first + t`.
+    fn frames<'a>(&'a self, bvh: &'a Bvh, first: usize) -> FramePair<impl FnMut(usize) -> CanonicalFrame + 'a> {
         let mut global = vec![Quat::IDENTITY; bvh.joints.len()];
-        FramePair::new(move |t| self.frame(bvh, bvh.frame(t), &mut global))
+        FramePair::new(move |t| self.frame(bvh, bvh.frame(first + t), &mut global))
     }
 }
 
@@ -366,7 +367,7 @@ pub fn leading_non_motion<F: FnMut(usize) -> CanonicalFrame>(
             Some(LeadingReason::TPose)
         } else if seen && bvh.frame(t) == bvh.frame(t + 1) {
             Some(LeadingReason::Frozen)
-        } else if seen && max_step_deg(f0.local[1..].iter().zip(&f1.local[1..])) * per_30 > th.ramp_deg_per_frame {
+        } else if seen && max_step_deg(f0.local[1..].iter().copied().zip(f1.local[1..].iter().copied())) * per_30 > th.ramp_deg_per_frame {
             Some(LeadingReason::Ramp)
         } else {
             None
@@ -389,8 +390,8 @@ pub fn max_joint_step_deg(m: &CanonicalMotion, t: usize) -> f64 {
 }
 
 /// Largest geodesic angle (degrees) between the rotations of each pair.
-fn max_step_deg<Q: std::borrow::Borrow<Quat>>(pairs: impl Iterator<Item = (Q, Q)>) -> f64 {
-    pairs.map(|(a, b)| a.borrow().angle_to(*b.borrow())).fold(0.0, f64::max).to_degrees()
+fn max_step_deg(pairs: impl Iterator<Item = (Quat, Quat)>) -> f64 {
+    pairs.map(|(a, b)| a.angle_to(b)).fold(0.0, f64::max).to_degrees()
 }
 
 /// Whether a frame's arms are straight out and legs straight down, within `tol_deg`, whatever the
@@ -415,29 +416,14 @@ fn is_tpose(f: &CanonicalFrame, tol_deg: f64) -> bool {
 
 /// Convert a parsed BVH with a profile: canonicalize, drop leading non-motion frames, resample.
 ///
-/// Frames stay quaternions from conversion through resampling and become axis-angle once, at the
-/// output rate: a source frame that resampling steps over (three of four at 120 fps) is never
-/// converted, and no frame takes the lossy axis-angle -> quaternion -> axis-angle round trip.
+/// Frames stay rotations from conversion through resampling and become axis-angle once, at the
+/// output rate: source frames that resampling steps over are never converted, and no frame takes the
+/// axis-angle -> quaternion -> axis-angle round trip (which would also round it to f32 twice).
 pub fn canonicalize_bvh(bvh: &Bvh, profile: RigProfile, fps: f64) -> Result<Canonicalized, RigError> {
     let conv = Canonicalizer::new(bvh, profile)?;
-    let mut frames = conv.frames(bvh);
-    let dropped = leading_non_motion(bvh, &mut frames, &LeadingThresholds::default());
+    let dropped = leading_non_motion(bvh, &mut conv.frames(bvh, 0), &LeadingThresholds::default());
     let start = dropped.len();
-    let n = bvh.frames() - start;
-    let motion = if n == 0 || (fps - bvh.fps()).abs() < 1e-9 {
-        let mut m = CanonicalMotion::with_capacity(fps, n);
-        for t in start..bvh.frames() {
-            m.push_frame(frames.get(t, t).0);
-        }
-        m
-    } else {
-        let mut m = CanonicalMotion::with_capacity(fps, resampled_frames(n, bvh.fps(), fps));
-        for (i, i1, a) in resample_steps(n, bvh.fps(), fps) {
-            let (f0, f1) = frames.get(start + i, start + i1);
-            m.push_interpolated(f0, f1, a);
-        }
-        m
-    };
+    let motion = resample_frames(&mut conv.frames(bvh, start), bvh.frames() - start, bvh.fps(), fps);
     Ok(Canonicalized { motion, dropped, units: (conv.units_to_m, conv.units_source), rig: conv.profile.name.clone() })
 }
 

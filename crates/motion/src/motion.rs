@@ -128,18 +128,12 @@ impl CanonicalMotion {
 
     /// Resample to `fps` (slerp per joint and for the root orientation, linear for the translation).
     /// The output covers the same time span: frame k is at `k / fps` seconds, for every k whose time
-    /// falls within the source's last frame.
+    /// falls within the source's last frame. See [`resample_frames`].
     pub fn resample(&self, fps: f64) -> CanonicalMotion {
         if self.frames() == 0 || (fps - self.fps).abs() < 1e-9 {
             return CanonicalMotion { fps, ..self.clone() };
         }
-        let mut out = CanonicalMotion::with_capacity(fps, resampled_frames(self.frames(), self.fps, fps));
-        let mut frames = FramePair::new(|t| self.quat_frame(t));
-        for (i, i1, a) in resample_steps(self.frames(), self.fps, fps) {
-            let (f0, f1) = frames.get(i, i1);
-            out.push_interpolated(f0, f1, a);
-        }
-        out
+        resample_frames(&mut FramePair::new(|t| self.quat_frame(t)), self.frames(), self.fps, fps)
     }
 }
 
@@ -153,29 +147,36 @@ pub struct CanonicalFrame {
     pub trans: Vec3,
 }
 
-/// Number of frames of `n` frames at `from` fps resampled to `to` fps (see [`resample_steps`]).
-pub fn resampled_frames(n: usize, from: f64, to: f64) -> usize {
-    if n == 0 {
-        return 0;
+/// Resample `n` frames at `from` fps, read from `frames`, to `to` fps: slerp per joint and for the
+/// root orientation, linear for the translation. Output frame k is at `k / to` seconds, for every k
+/// whose time falls within the last source frame; equal rates copy the frames.
+///
+/// Working on [`CanonicalFrame`]s lets a caller that has rotations (BVH canonicalization) resample
+/// them before they become axis-angle, and make only the source frames that are read.
+pub fn resample_frames<F: FnMut(usize) -> CanonicalFrame>(frames: &mut FramePair<F>, n: usize, from: f64, to: f64) -> CanonicalMotion {
+    if n == 0 || (to - from).abs() < 1e-9 {
+        let mut out = CanonicalMotion::with_capacity(to, n);
+        for t in 0..n {
+            out.push_frame(frames.get(t, t).0);
+        }
+        return out;
     }
     let span = (n - 1) as f64 / from;
-    (span * to + 1e-6).floor() as usize + 1
-}
-
-/// How `n` frames at `from` fps resample to `to` fps: for each output frame k, the source frames
-/// `i` and `i1` around its time `k / to` and the fraction `a` of the way from `i` to `i1`. `i` never
-/// decreases, so a caller converting frames on demand needs to keep only the last pair.
-pub fn resample_steps(n: usize, from: f64, to: f64) -> impl Iterator<Item = (usize, usize, f64)> {
-    (0..resampled_frames(n, from, to)).map(move |k| {
+    let m = (span * to + 1e-6).floor() as usize + 1;
+    let mut out = CanonicalMotion::with_capacity(to, m);
+    for k in 0..m {
         let x = k as f64 / to * from;
         let i = (x.floor() as usize).min(n - 1);
-        (i, (i + 1).min(n - 1), x - i as f64)
-    })
+        let i1 = (i + 1).min(n - 1);
+        let (f0, f1) = frames.get(i, i1);
+        out.push_interpolated(f0, f1, x - i as f64);
+    }
+    out
 }
 
 /// Frames produced on demand by `make`, remembering the last two: resampling and the leading-frame
 /// scan read frames in pairs (t, t + 1) with t non-decreasing, so each frame is made at most once
-/// and frames that resampling steps over are never made at all.
+/// and frames that resampling steps over (half of them from 120 to 30 fps) are never made at all.
 pub struct FramePair<F> {
     make: F,
     slots: [(usize, CanonicalFrame); 2],

@@ -1,4 +1,4 @@
-//! Pictures of motion: skeleton filmstrips.
+//! Pictures of motion: skeleton filmstrips; and learning curves ([`curves`]).
 //!
 //! A filmstrip is a grid of small panels: one row per [`Track`] (a skeleton over time), one column per
 //! sampled frame. It is meant for eyeballing motion data (did the retarget put the arms where they
@@ -15,6 +15,7 @@
 //!
 //! Text is drawn with a small built-in bitmap font (module `font`) to avoid a font dependency.
 
+pub mod curves;
 mod font;
 mod render;
 

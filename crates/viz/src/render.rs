@@ -210,7 +210,7 @@ fn paint(rgb: [u8; 3], anti_alias: bool) -> Paint<'static> {
     p
 }
 
-fn line(pixmap: &mut Pixmap, a: (f32, f32), b: (f32, f32), width: f32, rgb: [u8; 3], round: bool) {
+pub(crate) fn line(pixmap: &mut Pixmap, a: (f32, f32), b: (f32, f32), width: f32, rgb: [u8; 3], round: bool) {
     let mut pb = PathBuilder::new();
     pb.move_to(a.0, a.1);
     pb.line_to(b.0, b.1);
@@ -228,7 +228,7 @@ fn dot(pixmap: &mut Pixmap, c: (f32, f32), r: f32, rgb: [u8; 3]) {
 }
 
 /// 1 px outline of a rectangle, on pixel centres so it stays crisp.
-fn outline(pixmap: &mut Pixmap, x: f32, y: f32, w: f32, h: f32, rgb: [u8; 3]) {
+pub(crate) fn outline(pixmap: &mut Pixmap, x: f32, y: f32, w: f32, h: f32, rgb: [u8; 3]) {
     if let Some(r) = Rect::from_xywh(x + 0.5, y + 0.5, w - 1.0, h - 1.0) {
         let path = PathBuilder::from_rect(r);
         pixmap.stroke_path(
