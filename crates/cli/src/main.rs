@@ -79,7 +79,7 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
-    /// Benchmarks: canonicalization against the parse floor, and the window sampler.
+    /// Benchmarks: the Motion Expert engine (train step, 4-step sampling), canonicalization against the parse floor, the window sampler.
     Bench {
         /// Motion data folder (default: ../shared/data, else the synthetic source).
         #[arg(long)]
@@ -90,7 +90,21 @@ enum Command {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+        /// Which benchmarks: the corpus pipeline (one core), the Motion Expert engine (all cores), or both.
+        #[arg(long, value_enum, default_value_t = BenchSet::All)]
+        only: BenchSet,
     },
+}
+
+/// Benchmark groups of `wbwam bench`.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum BenchSet {
+    /// Canonicalization and the window sampler.
+    Corpus,
+    /// Train step and 4-step sampling of the Motion Expert, on the PyTorch reference's protocol.
+    Engine,
+    /// Both.
+    All,
 }
 
 #[derive(Args, Clone)]
@@ -250,7 +264,16 @@ fn run(cli: Cli) -> Result<()> {
             println!("wrote {} synthetic BVH clips (rig wbwam-synth) and texts.tsv to {}", files.len(), out.display());
             Ok(())
         }
-        Command::Bench { data, corpus, json } => bench(data, corpus, json),
+        Command::Bench { data, corpus, json, only } => {
+            // The engine benchmarks use every core; the corpus ones pin one, so they run last.
+            if only != BenchSet::Corpus {
+                bench_engine(json)?;
+            }
+            if only != BenchSet::Engine {
+                bench(data, corpus, json)?;
+            }
+            Ok(())
+        }
         Command::Text(cmd) => text_cmd::run(cmd),
         Command::Pretrain(args) => stage1_cmd::pretrain_cmd(&args),
         Command::Eval(cmd) => stage1_cmd::eval_cmd(&cmd),
@@ -427,6 +450,29 @@ fn inspect(dir: &Path, preview: Option<&Path>) -> Result<()> {
     if let Some(png) = preview {
         write_corpus_preview(&c, png, &format!("{}", dir.display()))?;
         println!("preview picture: {}", png.display());
+    }
+    Ok(())
+}
+
+/// The Motion Expert benchmarks of the reference protocol (`../shared/reference/README.md`):
+/// train ms/step for `small` and the reference TRAIN config, 4-step sampling for INFER and `paper`.
+fn bench_engine(json: bool) -> Result<()> {
+    use wbwam_models::bench::{bench_sample, bench_train};
+    let threads = rayon::current_num_threads();
+    let mut out = serde_json::Map::new();
+    println!("Motion Expert engine, fp32, {threads} threads (reference protocol: medians after warm-ups):");
+    for (key, name) in [("train_small", "small"), ("train_reference", "reference-train")] {
+        let r = bench_train(name, threads, 64, 3, 20).map_err(anyhow::Error::msg)?;
+        println!("  {}", r.summary());
+        out.insert(key.into(), serde_json::to_value(&r)?);
+    }
+    for (key, name) in [("infer", "reference-infer"), ("paper", "paper")] {
+        let r = bench_sample(name, threads, 1, 4, 2, 10).map_err(anyhow::Error::msg)?;
+        println!("  {}", r.summary());
+        out.insert(key.into(), serde_json::to_value(&r)?);
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&serde_json::Value::Object(out))?);
     }
     Ok(())
 }

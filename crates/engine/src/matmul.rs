@@ -195,11 +195,11 @@ pub fn matmul_nt(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], bias: Optio
         use rayon::prelude::*;
         let (cp, bias_ptr) = (crate::parallel::SyncPtr(c.as_mut_ptr()), bias.map_or(std::ptr::null(), |b| b.as_ptr()));
         let bias_ptr = bias_ptr as usize;
-        // Column blocks of a multiple of 4 (the kernel's tile), about 4 per thread for balance;
+        // Column blocks of a multiple of 6 (the kernel's tile), about 4 per thread for balance;
         // small products run on the calling thread, since a fork-join costs microseconds.
         let flops = m * n * k;
         let tasks = if threads > 1 && flops >= 1 << 20 { threads * 4 } else { 1 };
-        let block = n.div_ceil(tasks).next_multiple_of(4);
+        let block = n.div_ceil(tasks).next_multiple_of(avx512::NT_NR);
         let run = |j0: usize| {
             let nb = block.min(n - j0);
             // SAFETY: the asserts bound every read; task j0 writes only columns j0..j0+nb of c;
@@ -307,19 +307,23 @@ pub unsafe fn matmul_nn_strided(
 
 /// The two small-product kernels.
 ///
-/// - [`matmul_nt`]'s dot-product kernel: tiles of 6 rows of `a` by 4 rows of `b`, 24 zmm
-///   accumulators over `k` in steps of 16 (the tail masked), then one horizontal reduction per
-///   tile row that yields 4 outputs at once.
+/// - [`matmul_nt`]'s dot-product kernel: tiles of 4 rows of `a` by 6 rows of `b`, 24 zmm
+///   accumulators over `k` in steps of 16 (the tail masked) and blocks of 512, then per tile row
+///   one horizontal reduction that yields 4 outputs at once and two single ones.
 /// - [`matmul_nn_strided`]'s broadcast kernel: tiles of 6 rows by up to 64 columns (4 zmm), each
 ///   `a` element broadcast against a row of `b`; no reduction, any `a` strides.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use std::arch::x86_64::*;
 
-    /// Rows of `a` per tile.
-    const MR: usize = 6;
-    /// Rows of `b` (output columns) per tile.
-    const NR: usize = 4;
+    /// Rows of `a` per [`gemm_nt`] tile.
+    const NT_MR: usize = 4;
+    /// Rows of `b` (output columns) per [`gemm_nt`] tile: 4 x 6 = 24 accumulators, 6 `b` rows
+    /// and one `a` vector fill 31 of the 32 zmm registers. (6 x 4 ran at 150 GFLOP/s with the
+    /// weight from memory, 4 x 6 at 175: each `a` row is reloaded once per 6 weight rows.)
+    pub(super) const NT_NR: usize = 6;
+    /// Rows per [`gemm_nn`] tile.
+    const NN_MR: usize = 6;
 
     /// `c[i * ldc + j] = [c +] bias[j] + sum_p a[i * lda + p] * b[j * ldb + p]`, `bias` nullable.
     ///
@@ -328,7 +332,7 @@ mod avx512 {
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
     pub unsafe fn gemm_nt(m: usize, n: usize, k: usize, a: *const f32, lda: usize, b: *const f32, ldb: usize, c: *mut f32, ldc: usize, bias: *const f32, acc: bool) {
-        // Blocks of KC along k: a 4-row tile of `b` is then 8 KiB and stays in L1 while all of
+        // Blocks of KC along k: a 6-row tile of `b` is then 12 KiB and stays in L1 while all of
         // `a` passes (with k = 2048 whole rows it was evicted: 157 against 192 GFLOP/s). The
         // first block writes c (with the bias), the next ones add to it.
         let mut kb = 0;
@@ -342,32 +346,34 @@ mod avx512 {
     }
 
     /// Floats of `k` per block of [`gemm_nt`].
-    const KC: usize = 256;
+    const KC: usize = 512;
 
     /// One k-block of [`gemm_nt`]: every tile of `c` over `t.k` floats of `a`'s and `b`'s rows.
     #[inline(always)]
     unsafe fn block(m: usize, n: usize, t: &Tile, a: *const f32, b: *const f32, c: *mut f32, bias: *const f32) {
-        // `b`'s column tile outermost: its 4 rows stay in L1 while every row of `a` passes, so
+        // `b`'s column tile outermost: its 6 rows stay in L1 while every row of `a` passes, so
         // the weight streams from memory once.
         let mut j = 0;
         while j < n {
-            let nr = NR.min(n - j);
+            let nr = NT_NR.min(n - j);
             let (bj, cj, biasj) = (b.add(j * t.ldb), c.add(j), if bias.is_null() { bias } else { bias.add(j) });
             // Row tile q prefetches row q of the next column tile (one line per step; tiles
             // past the next tile's rows re-touch this tile's first row, in L1 already), so the
             // weight, which streams from memory, arrives spread over the tile instead of in one
             // burst at its start (48 x 512 x 512 from memory: 135 -> 155 GFLOP/s).
-            let next_rows = NR.min(n - j - nr);
+            let next_rows = NT_NR.min(n - j - nr);
             let mut i = 0;
             while i < m {
-                let mr = MR.min(m - i);
+                let mr = NT_MR.min(m - i);
                 let (ai, ci) = (a.add(i * t.lda), cj.add(i * t.ldc));
-                let ti = i / MR;
+                let ti = i / NT_MR;
                 let pf = if ti < next_rows { b.add((j + nr + ti) * t.ldb) } else { bj };
                 macro_rules! go {
                     ($($r:literal),*) => {
                         match (mr, nr) {
-                            $(($r, 4) => t.run::<$r, 4>(ai, bj, ci, biasj, pf),
+                            $(($r, 6) => t.run::<$r, 6>(ai, bj, ci, biasj, pf),
+                              ($r, 5) => t.run::<$r, 5>(ai, bj, ci, biasj, pf),
+                              ($r, 4) => t.run::<$r, 4>(ai, bj, ci, biasj, pf),
                               ($r, 3) => t.run::<$r, 3>(ai, bj, ci, biasj, pf),
                               ($r, 2) => t.run::<$r, 2>(ai, bj, ci, biasj, pf),
                               ($r, _) => t.run::<$r, 1>(ai, bj, ci, biasj, pf),)*
@@ -375,7 +381,7 @@ mod avx512 {
                         }
                     };
                 }
-                go!(6, 5, 4, 3, 2, 1);
+                go!(4, 3, 2, 1);
                 i += mr;
             }
             j += nr;
@@ -421,7 +427,9 @@ mod avx512 {
             }
             for (ii, row) in sum.iter().enumerate() {
                 let out = c.add(ii * self.ldc);
-                if C == 4 {
+                // The first 4 columns through one 4-way reduction, the rest one by one.
+                let mut done = 0;
+                if C >= 4 {
                     let mut v = reduce4(row[0], row[1], row[2], row[3]);
                     if !bias.is_null() {
                         v = _mm_add_ps(v, _mm_loadu_ps(bias));
@@ -430,17 +438,17 @@ mod avx512 {
                         v = _mm_add_ps(v, _mm_loadu_ps(out));
                     }
                     _mm_storeu_ps(out, v);
-                } else {
-                    for (jj, s) in row.iter().enumerate() {
-                        let mut v = _mm512_reduce_add_ps(*s);
-                        if !bias.is_null() {
-                            v += *bias.add(jj);
-                        }
-                        if self.acc {
-                            v += *out.add(jj);
-                        }
-                        *out.add(jj) = v;
+                    done = 4;
+                }
+                for (jj, s) in row.iter().enumerate().skip(done) {
+                    let mut v = _mm512_reduce_add_ps(*s);
+                    if !bias.is_null() {
+                        v += *bias.add(jj);
                     }
+                    if self.acc {
+                        v += *out.add(jj);
+                    }
+                    *out.add(jj) = v;
                 }
             }
         }
@@ -465,7 +473,7 @@ mod avx512 {
             let t = NnTile { k, sa, ldb, ldc, acc, tail };
             let mut i = 0;
             while i < m {
-                let mr = MR.min(m - i);
+                let mr = NN_MR.min(m - i);
                 let (ai, bj, cij) = (a.offset(i as isize * sa.row), b.add(j), c.add(i * ldc + j));
                 macro_rules! go {
                     ($($r:literal),*) => {
@@ -617,7 +625,7 @@ mod tests {
 
     #[test]
     fn nt_kernel_matches_naive_on_every_tile_shape() {
-        // Rows 1..=13 and columns 1..=9 cover every (rows, cols) remainder of the 6 x 4 tile;
+        // Rows 1..=13 and columns 1..=9 cover every (rows, cols) remainder of the 4 x 6 tile;
         // k = 37 has a masked tail, 16 none; threads 2 splits the columns.
         for (m, k, n) in [(13, 37, 9), (7, 16, 5), (1, 3, 1), (48, 64, 130), (130, 20, 6)] {
             let a: Vec<f32> = (0..m * k).map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.1).collect();

@@ -2,19 +2,22 @@
 //! JSON line each with `--json`).
 //!
 //! ```text
-//! cargo run --release -p wbwam-models --example bench_engine -- [--json] [--threads N] [BENCH...]
+//! cargo run --release -p wbwam-models --example bench_engine -- [--json] [--threads N] [--reps N] [BENCH...]
 //! ```
 //! BENCH is any of `train-small`, `train-reference`, `infer`, `paper` (default: all four).
+//! `--reps N` replaces the protocol's 20 timed steps / 10 timed samples (for profiling).
 
 fn main() {
     let mut json = false;
     let mut threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let mut reps: Option<usize> = None;
     let mut which = vec![];
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
             "--json" => json = true,
             "--threads" => threads = args.next().and_then(|v| v.parse().ok()).expect("--threads N"),
+            "--reps" => reps = Some(args.next().and_then(|v| v.parse().ok()).expect("--reps N")),
             _ => which.push(a),
         }
     }
@@ -24,10 +27,10 @@ fn main() {
     use wbwam_models::bench::{bench_sample, bench_train};
     for w in which {
         let (line, value) = match w.as_str() {
-            "train-small" => bench_train("small", threads, 64, 3, 20).map(|r| (r.summary(), serde_json::to_string(&r))),
-            "train-reference" => bench_train("reference-train", threads, 64, 3, 20).map(|r| (r.summary(), serde_json::to_string(&r))),
-            "infer" => bench_sample("reference-infer", threads, 1, 4, 2, 10).map(|r| (r.summary(), serde_json::to_string(&r))),
-            "paper" => bench_sample("paper", threads, 1, 4, 2, 10).map(|r| (r.summary(), serde_json::to_string(&r))),
+            "train-small" => bench_train("small", threads, 64, 3, reps.unwrap_or(20)).map(|r| (r.summary(), serde_json::to_string(&r))),
+            "train-reference" => bench_train("reference-train", threads, 64, 3, reps.unwrap_or(20)).map(|r| (r.summary(), serde_json::to_string(&r))),
+            "infer" => bench_sample("reference-infer", threads, 1, 4, 2, reps.unwrap_or(10)).map(|r| (r.summary(), serde_json::to_string(&r))),
+            "paper" => bench_sample("paper", threads, 1, 4, 2, reps.unwrap_or(10)).map(|r| (r.summary(), serde_json::to_string(&r))),
             other => Err(format!("unknown bench {other}")),
         }
         .unwrap_or_else(|e| panic!("{e}"));

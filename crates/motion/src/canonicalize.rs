@@ -361,13 +361,14 @@ pub fn leading_non_motion<F: FnMut(usize) -> CanonicalFrame>(
     let mut seen = false;
     for t in 0..max {
         let (f0, f1) = frames.get(t, t + 1);
+        let step = || max_step_deg(f0.local[1..].iter().copied().zip(f1.local[1..].iter().copied()));
         let reason = if bvh.frame(t).iter().all(|v| *v == 0.0) {
             Some(LeadingReason::AllZero)
         } else if is_tpose(f0, th.tpose_deg) {
             Some(LeadingReason::TPose)
         } else if seen && bvh.frame(t) == bvh.frame(t + 1) {
             Some(LeadingReason::Frozen)
-        } else if seen && max_step_deg(f0.local[1..].iter().copied().zip(f1.local[1..].iter().copied())) * per_30 > th.ramp_deg_per_frame {
+        } else if seen && step() * per_30 > th.ramp_deg_per_frame {
             Some(LeadingReason::Ramp)
         } else {
             None

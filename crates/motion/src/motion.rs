@@ -153,7 +153,10 @@ pub struct CanonicalFrame {
 ///
 /// Working on [`CanonicalFrame`]s lets a caller that has rotations (BVH canonicalization) resample
 /// them before they become axis-angle, and make only the source frames that are read.
-pub fn resample_frames<F: FnMut(usize) -> CanonicalFrame>(frames: &mut FramePair<F>, n: usize, from: f64, to: f64) -> CanonicalMotion {
+pub fn resample_frames<F>(frames: &mut FramePair<F>, n: usize, from: f64, to: f64) -> CanonicalMotion
+where
+    F: FnMut(usize) -> CanonicalFrame,
+{
     if n == 0 || (to - from).abs() < 1e-9 {
         let mut out = CanonicalMotion::with_capacity(to, n);
         for t in 0..n {

@@ -125,7 +125,11 @@ impl Quat {
         let v = [q.x, q.y, q.z];
         let s = norm(v);
         // atan2 is well conditioned both near 0 (s -> 0) and near pi (w -> 0), unlike acos(w).
-        let k = if s < 1e-9 { 2.0 / q.w.max(1e-300) * (1.0 + s * s / (3.0 * q.w * q.w)) } else { 2.0 * atan2_first_quadrant(s, q.w) / s };
+        let k = if s < 1e-9 {
+            2.0 / q.w.max(1e-300) * (1.0 + s * s / (3.0 * q.w * q.w))
+        } else {
+            2.0 * atan2_first_quadrant(s, q.w) / s
+        };
         scale(v, k)
     }
 
