@@ -152,15 +152,24 @@ impl RigProfile {
 
     /// All built-in profiles.
     pub fn builtin() -> Vec<RigProfile> {
-        BUILTIN
-            .iter()
-            .map(|t| RigProfile::from_toml(t, Path::new("<built-in>")).expect("built-in profiles are valid (tested)"))
-            .collect()
+        Self::builtin_ref().to_vec()
+    }
+
+    /// The built-in profiles, parsed once per process: detection runs per file, and re-parsing
+    /// the TOML each time cost 40 % of what a corpus build adds over parsing (callgrind).
+    pub fn builtin_ref() -> &'static [RigProfile] {
+        static PROFILES: std::sync::OnceLock<Vec<RigProfile>> = std::sync::OnceLock::new();
+        PROFILES.get_or_init(|| {
+            BUILTIN
+                .iter()
+                .map(|t| RigProfile::from_toml(t, Path::new("<built-in>")).expect("built-in profiles are valid (tested)"))
+                .collect()
+        })
     }
 
     /// A built-in profile by name.
     pub fn by_name(name: &str) -> Option<RigProfile> {
-        RigProfile::builtin().into_iter().find(|p| p.name == name)
+        RigProfile::builtin_ref().iter().find(|p| p.name == name).cloned()
     }
 
     /// Whether every joint this profile names exists in `bvh` (and its root matches, if required).
@@ -188,12 +197,12 @@ impl RigProfile {
 /// Pick a profile for `bvh`: the built-in profile whose joints are all present (the one naming the
 /// most joints wins), else the name-alias heuristic.
 pub fn detect(bvh: &Bvh) -> Result<RigProfile, RigError> {
-    let best = RigProfile::builtin()
-        .into_iter()
+    let best = RigProfile::builtin_ref()
+        .iter()
         .filter(|p| p.matches(bvh))
         .max_by_key(|p| (p.root.is_some(), p.joints.iter().flatten().count()));
     match best {
-        Some(p) => Ok(p),
+        Some(p) => Ok(p.clone()),
         None => heuristic(bvh),
     }
 }
