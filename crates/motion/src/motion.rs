@@ -33,40 +33,25 @@ impl CanonicalMotion {
         }
     }
 
-    /// Build from per-frame quaternions: `local[t][j]` for skeleton joints 1-21 (index 0 unused).
-    pub fn from_quats(fps: f64, root: &[Quat], local: &[[Quat; NUM_SKELETON_JOINTS]], trans: &[Vec3]) -> Self {
-        let mut m = CanonicalMotion::with_capacity(fps, root.len());
-        for t in 0..root.len() {
-            m.push_quats(root[t], &local[t], trans[t]);
-        }
-        m
-    }
-
-    /// Append one frame: root orientation, `local[j]` for skeleton joints 1-21 (index 0 unused),
-    /// pelvis position in meters.
-    pub fn push_quats(&mut self, root: Quat, local: &[Quat; NUM_SKELETON_JOINTS], trans: Vec3) {
-        for q in &local[1..] {
+    /// Append one frame, converting its rotations to axis-angle.
+    pub fn push_frame(&mut self, f: &CanonicalFrame) {
+        for q in &f.local[1..] {
             self.poses.extend(q.to_axis_angle().map(|v| v as f32));
         }
-        self.root_orient.extend(root.to_axis_angle().map(|v| v as f32));
-        self.trans.extend(trans.map(|v| v as f32));
-    }
-
-    /// Append one frame given as a [`CanonicalFrame`].
-    pub fn push_frame(&mut self, f: &CanonicalFrame) {
-        self.push_quats(f.local[0], &f.local, f.trans);
+        self.root_orient.extend(f.local[0].to_axis_angle().map(|v| v as f32));
+        self.trans.extend(f.trans.map(|v| v as f32));
     }
 
     /// Append the frame at fraction `a` of the way from `f0` to `f1`: slerp per joint and for the
     /// root orientation, linear for the translation.
     pub fn push_interpolated(&mut self, f0: &CanonicalFrame, f1: &CanonicalFrame, a: f64) {
-        let mut local = [Quat::IDENTITY; NUM_SKELETON_JOINTS];
-        for (q, (q0, q1)) in local.iter_mut().zip(f0.local.iter().zip(&f1.local)) {
+        let mut f = CanonicalFrame { local: [Quat::IDENTITY; NUM_SKELETON_JOINTS], trans: [0.0; 3] };
+        for (q, (q0, q1)) in f.local.iter_mut().zip(f0.local.iter().zip(&f1.local)) {
             *q = q0.slerp(*q1, a);
         }
         let (p0, p1) = (f0.trans, f1.trans);
-        let trans = [0, 1, 2].map(|c| p0[c] + a * (p1[c] - p0[c]));
-        self.push_quats(local[0], &local, trans);
+        f.trans = [0, 1, 2].map(|c| p0[c] + a * (p1[c] - p0[c]));
+        self.push_frame(&f);
     }
 
     /// Number of frames.
