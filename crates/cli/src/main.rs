@@ -477,8 +477,12 @@ fn bench_engine(json: bool) -> Result<()> {
     Ok(())
 }
 
+/// The corpus benchmarks, on one core (a one-thread pool, whatever ran before).
 fn bench(data: Option<PathBuf>, corpus: Option<PathBuf>, json: bool) -> Result<()> {
-    rayon::ThreadPoolBuilder::new().num_threads(1).build_global().ok();
+    rayon::ThreadPoolBuilder::new().num_threads(1).build()?.install(|| bench_corpus(data, corpus, json))
+}
+
+fn bench_corpus(data: Option<PathBuf>, corpus: Option<PathBuf>, json: bool) -> Result<()> {
     let tmp = std::env::temp_dir().join(format!("wbwam-bench-{}", std::process::id()));
     let data = data.or_else(|| {
         let d = PathBuf::from("../shared/data");

@@ -5,7 +5,7 @@
 //! and split over the rayon pool only when the buffer is large enough to pay for it.
 
 use crate::parallel::for_each_chunk;
-use crate::simd::{erf, exp, multiversion, tanh};
+use crate::simd::{erf, exp, multiversion, sigmoid};
 
 const SQRT_2_OVER_PI: f32 = 0.797_884_6;
 const INV_SQRT_2: f32 = std::f32::consts::FRAC_1_SQRT_2;
@@ -29,22 +29,30 @@ multiversion! {
     }
 }
 
+// GELU-tanh through the identity 0.5 (1 + tanh(u)) = sigmoid(2u): one exp and one division per
+// element, and no cancellation in 1 + tanh for very negative inputs.
+
+/// `2u = 2 sqrt(2/pi) (x + 0.044715 x^3)`, the sigmoid's argument for GELU-tanh.
+#[inline(always)]
+fn gelu_tanh_arg(x: f32) -> f32 {
+    (2.0 * SQRT_2_OVER_PI) * (0.044_715 * x * x).mul_add(x, x)
+}
+
 multiversion! {
     fn gelu_tanh_forward_chunk(x: &[f32], y: &mut [f32]) {
         for (y, &x) in y.iter_mut().zip(x) {
-            let u = SQRT_2_OVER_PI * (x + 0.044_715 * x * x * x);
-            *y = 0.5 * x * (1.0 + tanh(u));
+            *y = x * sigmoid(gelu_tanh_arg(x));
         }
     }
 }
 
 multiversion! {
     fn gelu_tanh_backward_chunk(x: &[f32], d: &mut [f32]) {
+        // d/dx [x s(2u)] = s + 2 x s (1 - s) u'(x), u' = sqrt(2/pi) (1 + 3 * 0.044715 x^2).
         for (d, &x) in d.iter_mut().zip(x) {
-            let u = SQRT_2_OVER_PI * (x + 0.044_715 * x * x * x);
-            let t = tanh(u);
-            let du = SQRT_2_OVER_PI * (1.0 + 3.0 * 0.044_715 * x * x);
-            *d *= 0.5 * (1.0 + t) + 0.5 * x * (1.0 - t * t) * du;
+            let s = sigmoid(gelu_tanh_arg(x));
+            let du2 = (2.0 * SQRT_2_OVER_PI) * (3.0 * 0.044_715 * x).mul_add(x, 1.0);
+            *d *= (x * s * (1.0 - s)).mul_add(du2, s);
         }
     }
 }
@@ -52,7 +60,7 @@ multiversion! {
 multiversion! {
     fn silu_forward_chunk(x: &[f32], y: &mut [f32]) {
         for (y, &x) in y.iter_mut().zip(x) {
-            *y = x / (1.0 + exp(-x));
+            *y = x * sigmoid(x);
         }
     }
 }
@@ -60,8 +68,8 @@ multiversion! {
 multiversion! {
     fn silu_backward_chunk(x: &[f32], d: &mut [f32]) {
         for (d, &x) in d.iter_mut().zip(x) {
-            let s = 1.0 / (1.0 + exp(-x));
-            *d *= s * (1.0 + x * (1.0 - s));
+            let s = sigmoid(x);
+            *d *= s * x.mul_add(1.0 - s, 1.0);
         }
     }
 }

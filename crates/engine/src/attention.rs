@@ -84,7 +84,7 @@ pub fn attention_forward(s: AttentionShape, q: &[f32], k: &[f32], v: &[f32], key
     let scale = 1.0 / (s.head_dim as f32).sqrt();
     assert!(q.len() >= s.batch * s.tq * inner && k.len() >= s.batch * s.tk * inner && v.len() >= s.batch * s.tk * inner);
     assert!(p.len() >= s.batch * s.heads * s.tq * s.tk && o.len() >= s.batch * s.tq * inner);
-    assert!(key_mask.map_or(true, |m| m.len() >= s.batch * s.tk));
+    assert!(key_mask.is_none_or(|m| m.len() >= s.batch * s.tk));
     let (pp, op) = (SyncPtr(p.as_mut_ptr()), SyncPtr(o.as_mut_ptr()));
     (0..s.batch * s.heads).into_par_iter().for_each(|bh| {
         let (b, h) = (bh / s.heads, bh % s.heads);

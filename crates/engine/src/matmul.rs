@@ -1,12 +1,16 @@
 //! Matrix products on row-major slices: the `gemm` crate (tensor-free, AVX-512) for the large
 //! products, and one kernel of our own, [`matmul_nt`], for `x W^T` with few rows.
 //!
-//! `gemm` was measured within 5 % of oneDNN on the training shapes (`../shared/notes`). Its weak
-//! spot is `x (m, k) @ W^T` with `W (n, k)` stored as PyTorch stores a Linear weight and m small
-//! (48 tokens at batch 1, 16 text tokens): it repacks all of `W` on every call, which costs more
-//! than the product (48 x 2048 x 512 ran at 49 GFLOP/s against 400 with `W` pre-transposed).
+//! `gemm` (with its AVX-512 kernels, the `x86-v4` feature) runs the training shapes at about
+//! 250 GFLOP/s per core here. Its weak spot is `x (m, k) @ W^T` with `W (n, k)` stored as PyTorch
+//! stores a Linear weight and m small (48 tokens at batch 1, 16 text tokens): it repacks all of
+//! `W` on every call, which costs more than the product (48 x 2048 x 512: 49 GFLOP/s).
 //! [`matmul_nt`] reads both operands along `k` as stored instead: rows of `x` and rows of `W` are
-//! dot products, each `W` row tile is read once from memory while it sits in L1.
+//! dot products, and each `W` row tile is read once from memory while it sits in L1 (175 GFLOP/s
+//! on one core with `W` streaming from memory, as it does in sampling).
+//!
+//! With several threads, [`matmul`] splits the output into one block per thread itself rather
+//! than let `gemm` fork and join once per cache block.
 
 /// Whether an operand is read as stored or transposed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -43,8 +47,8 @@ pub fn pool_threads() -> usize {
 
 /// `c (m, n) = beta * c + a (m, k) @ b (k, n)`, with `a` and `b` read per their [`Layout`].
 ///
-/// `beta` is 0 (overwrite) or 1 (accumulate, for gradients and fused bias). `threads` > 1 lets
-/// gemm split the product over the rayon pool; use 1 inside an outer parallel loop.
+/// `beta` is 0 (overwrite) or 1 (accumulate, for gradients and fused bias). `threads` > 1 splits
+/// the product over the rayon pool (see [`matmul_strided`]); use 1 inside an outer parallel loop.
 #[allow(clippy::too_many_arguments)]
 pub fn matmul(
     m: usize,
@@ -123,6 +127,7 @@ pub unsafe fn matmul_strided(
     let split_rows = m >= n;
     let len = if split_rows { m } else { n };
     let block = len.div_ceil(tasks).next_multiple_of(16).min(len);
+    // Raw pointers are not Send; the addresses cross to the pool threads as integers.
     let (a, b, c) = (a as usize, b as usize, crate::parallel::SyncPtr(c));
     (0..len.div_ceil(block)).into_par_iter().for_each(|t| {
         let (start, size) = (t * block, block.min(len - t * block));
@@ -186,15 +191,14 @@ pub const NT_MAX_ROWS: usize = 128;
 #[allow(clippy::too_many_arguments)]
 pub fn matmul_nt(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], bias: Option<&[f32]>, c: &mut [f32], accumulate: bool, threads: usize) {
     assert!(a.len() >= m * k && b.len() >= n * k && c.len() >= m * n, "matmul_nt: buffers too short for {m}x{k}x{n}");
-    assert!(bias.map_or(true, |b| b.len() >= n), "matmul_nt: bias shorter than {n}");
+    assert!(bias.is_none_or(|b| b.len() >= n), "matmul_nt: bias shorter than {n}");
     if m == 0 || n == 0 {
         return;
     }
     #[cfg(target_arch = "x86_64")]
     if m <= NT_MAX_ROWS && k > 0 && crate::simd::has_avx512() {
         use rayon::prelude::*;
-        let (cp, bias_ptr) = (crate::parallel::SyncPtr(c.as_mut_ptr()), bias.map_or(std::ptr::null(), |b| b.as_ptr()));
-        let bias_ptr = bias_ptr as usize;
+        let cp = crate::parallel::SyncPtr(c.as_mut_ptr());
         // Column blocks of a multiple of 6 (the kernel's tile), about 4 per thread for balance;
         // small products run on the calling thread, since a fork-join costs microseconds.
         let flops = m * n * k;
@@ -215,7 +219,7 @@ pub fn matmul_nt(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], bias: Optio
                     k,
                     cp.ptr().add(j0),
                     n,
-                    if bias_ptr == 0 { std::ptr::null() } else { (bias_ptr as *const f32).add(j0) },
+                    bias.map_or(std::ptr::null(), |b| b[j0..].as_ptr()),
                     accumulate,
                 )
             }
@@ -237,13 +241,13 @@ pub fn matmul_nt(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], bias: Optio
     matmul(m, k, n, a, Layout::Plain, b, Layout::Transposed, c, beta, threads);
 }
 
-/// `c = [c +] a @ b^T [+ bias]` on strided rows, on the calling thread: the same product as
+/// `c = [c +] a @ b^T` on strided rows, on the calling thread: the same product as
 /// [`matmul_nt`] for operands inside larger buffers (one attention head: `lda = heads * hd`).
 ///
 /// # Safety
-/// Rows `i < m` of `a` (`k` floats from `a + i * lda`), rows `j < n` of `b`, `bias[..n]` (when
-/// non-null) and `c[i * ldc + j]` must lie in live allocations; `c` must not overlap `a`, `b`
-/// or `bias`, nor be written by another thread during the call.
+/// Rows `i < m` of `a` (`k` floats from `a + i * lda`), rows `j < n` of `b` and
+/// `c[i * ldc + j]` must lie in live allocations; `c` must not overlap `a` or `b`, nor be
+/// written by another thread during the call.
 #[allow(clippy::too_many_arguments)]
 pub unsafe fn matmul_nt_strided(
     m: usize,
@@ -328,7 +332,8 @@ mod avx512 {
     /// `c[i * ldc + j] = [c +] bias[j] + sum_p a[i * lda + p] * b[j * ldb + p]`, `bias` nullable.
     ///
     /// # Safety
-    /// As [`super::matmul_nt_strided`], and the CPU must have AVX-512F.
+    /// As [`super::matmul_nt_strided`], `bias[..n]` in bounds when non-null, and the CPU must
+    /// have AVX-512F.
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
     pub unsafe fn gemm_nt(m: usize, n: usize, k: usize, a: *const f32, lda: usize, b: *const f32, ldb: usize, c: *mut f32, ldc: usize, bias: *const f32, acc: bool) {
@@ -469,7 +474,7 @@ mod avx512 {
             let cols = NN_COLS.min(n - j);
             let vecs = cols.div_ceil(16);
             // Lanes of the last vector that are inside the matrix.
-            let tail: __mmask16 = if cols % 16 == 0 { 0xFFFF } else { ((1u32 << (cols % 16)) - 1) as u16 };
+            let tail: __mmask16 = if cols.is_multiple_of(16) { 0xFFFF } else { ((1u32 << (cols % 16)) - 1) as u16 };
             let t = NnTile { k, sa, ldb, ldc, acc, tail };
             let mut i = 0;
             while i < m {

@@ -66,7 +66,10 @@ fn sum_over_rows(rows: usize, dim: usize, f: impl Fn(Range<usize>, &mut [f32]) +
         part(0..rows)
     } else {
         let chunk = rows_per_task(rows, dim);
-        (0..rows.div_ceil(chunk)).into_par_iter().map(|c| part(c * chunk..((c + 1) * chunk).min(rows))).reduce(|| vec![0.0; 2 * dim], add)
+        // Partials collected in order and summed sequentially: the result does not depend on how
+        // rayon scheduled the tasks, so training (and --resume) is bit-reproducible.
+        let parts: Vec<Vec<f32>> = (0..rows.div_ceil(chunk)).into_par_iter().map(|c| part(c * chunk..((c + 1) * chunk).min(rows))).collect();
+        parts.into_iter().fold(vec![0.0; 2 * dim], add)
     }
 }
 
@@ -83,14 +86,31 @@ fn normalize_row(x: &[f32], xhat: &mut [f32], eps: f32) -> f32 {
     rstd
 }
 
-/// `dx += rstd * (g - mean(g) - xhat * mean(g * xhat))`, the LayerNorm backward for `g = dL/dxhat`.
+/// `dx += rstd * (g - mean(g) - xhat * mean(g * xhat))`, the LayerNorm backward for
+/// `g = dL/dxhat = dy * w` (`w` the per-column factor after the normalization); `g` is formed
+/// on the fly, so no scratch row is needed.
 #[inline(always)]
-fn normalize_row_backward(g: &[f32], xhat: &[f32], rstd: f32, dx: &mut [f32]) {
-    let n = g.len() as f32;
-    let mean_g = sum(g) / n;
-    let mean_gx = dot(g, xhat) / n;
-    for ((d, &gi), &hi) in dx.iter_mut().zip(g).zip(xhat) {
-        *d += rstd * (gi - mean_g - hi * mean_gx);
+fn normalize_row_backward(dy: &[f32], w: impl Fn(usize) -> f32, xhat: &[f32], rstd: f32, dx: &mut [f32]) {
+    let n = dy.len() as f32;
+    // Sums of g and g * xhat in 16 lanes (so the loop vectorizes), the tail serially.
+    let (mut acc_g, mut acc_gx) = ([0.0f32; 16], [0.0f32; 16]);
+    let body = dy.len() / 16 * 16;
+    for (c, (d, h)) in dy[..body].chunks_exact(16).zip(xhat.chunks_exact(16)).enumerate() {
+        for l in 0..16 {
+            let g = d[l] * w(16 * c + l);
+            acc_g[l] += g;
+            acc_gx[l] += g * h[l];
+        }
+    }
+    for j in body..dy.len() {
+        let g = dy[j] * w(j);
+        acc_g[0] += g;
+        acc_gx[0] += g * xhat[j];
+    }
+    let mean_g = acc_g.iter().sum::<f32>() / n;
+    let mean_gx = acc_gx.iter().sum::<f32>() / n;
+    for (j, ((o, &d), &h)) in dx.iter_mut().zip(dy).zip(xhat).enumerate() {
+        *o += rstd * (d * w(j) - mean_g - h * mean_gx);
     }
 }
 
@@ -108,10 +128,8 @@ multiversion! {
 }
 
 multiversion! {
-    /// Backward rows of one segment: `dx += ...`, `dshift = sum dy`, `dscale = sum dy * xhat`;
-    /// `g (dim)` is scratch for `dL/dxhat`.
-    #[allow(clippy::too_many_arguments)]
-    fn modulated_rows_backward(dy: &[f32], xhat: &[f32], rstd: &[f32], scale: &[f32], dx: &mut [f32], dshift: &mut [f32], dscale: &mut [f32], g: &mut [f32]) {
+    /// Backward rows of one segment: `dx += ...`, `dshift = sum dy`, `dscale = sum dy * xhat`.
+    fn modulated_rows_backward(dy: &[f32], xhat: &[f32], rstd: &[f32], scale: &[f32], dx: &mut [f32], dshift: &mut [f32], dscale: &mut [f32]) {
         let dim = scale.len();
         dshift.fill(0.0);
         dscale.fill(0.0);
@@ -119,9 +137,8 @@ multiversion! {
             for j in 0..dim {
                 dshift[j] += dy[j];
                 dscale[j] += dy[j] * xh[j];
-                g[j] = dy[j] * (1.0 + scale[j]);
             }
-            normalize_row_backward(g, xh, r, dx);
+            normalize_row_backward(dy, |j| 1.0 + scale[j], xh, r, dx);
         }
     }
 }
@@ -175,9 +192,8 @@ pub fn layer_norm_modulated_backward(
         let (a, n) = (r.start, r.len());
         // SAFETY: each segment owns its modulation rows and its input rows (asserted in bounds).
         let (dx, dsh, dsc) = unsafe { (dxp.slice(a * dim, n * dim), dsh.slice(s * dim, dim), dsc.slice(s * dim, dim)) };
-        let mut g = vec![0.0f32; dim];
         let rows = a * dim..(a + n) * dim;
-        modulated_rows_backward(&dy[rows.clone()], &xhat[rows], &rstd[a..a + n], &scale[s * dim..(s + 1) * dim], dx, dsh, dsc, &mut g);
+        modulated_rows_backward(&dy[rows.clone()], &xhat[rows], &rstd[a..a + n], &scale[s * dim..(s + 1) * dim], dx, dsh, dsc);
     });
 }
 
@@ -199,14 +215,12 @@ multiversion! {
     fn affine_rows_backward(dy: &[f32], xhat: &[f32], rstd: &[f32], w: &[f32], dx: &mut [f32], acc: &mut [f32]) {
         let dim = w.len();
         let (pw, pb) = acc.split_at_mut(dim);
-        let mut g = vec![0.0f32; dim];
         for (((dx, dy), xh), &r) in dx.chunks_exact_mut(dim).zip(dy.chunks_exact(dim)).zip(xhat.chunks_exact(dim)).zip(rstd) {
             for j in 0..dim {
                 pw[j] += dy[j] * xh[j];
                 pb[j] += dy[j];
-                g[j] = dy[j] * w[j];
             }
-            normalize_row_backward(&g, xh, r, dx);
+            normalize_row_backward(dy, |j| w[j], xh, r, dx);
         }
     }
 }

@@ -97,7 +97,8 @@ crate::simd::multiversion! {
 /// Scales `grads` so their global L2 norm is at most `max_norm` (torch's `clip_grad_norm_`,
 /// coefficient `max_norm / (norm + 1e-6)` clamped to 1). Returns the norm before clipping.
 pub fn clip_grad_norm(grads: &mut [f32], max_norm: f32) -> f32 {
-    let sq: f64 = grads.par_chunks(CHUNK).map(sum_squares).sum();
+    // Chunk sums in order, added sequentially: the norm is the same bits on every run.
+    let sq: f64 = grads.par_chunks(CHUNK).map(sum_squares).collect::<Vec<f64>>().iter().sum();
     let norm = sq.sqrt() as f32;
     let coef = max_norm / (norm + 1e-6);
     if coef < 1.0 {

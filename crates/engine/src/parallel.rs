@@ -28,6 +28,7 @@ pub fn for_each_chunk(x: &[f32], y: &mut [f32], f: impl Fn(&[f32], &mut [f32]) +
 }
 
 crate::simd::multiversion! {
+    /// One chunk of [`add`].
     fn add_chunk(a: &[f32], b: &[f32], out: &mut [f32]) {
         for ((o, x), y) in out.iter_mut().zip(a).zip(b) {
             *o = x + y;
@@ -75,27 +76,37 @@ impl SyncPtr {
     }
 }
 
-/// Sums rows `(rows, dim)` into `out (dim)` (accumulating), in parallel with per-task partials.
+crate::simd::multiversion! {
+    /// `acc (dim) += sum of the rows of x (rows, dim)`.
+    fn sum_rows_chunk(x: &[f32], acc: &mut [f32]) {
+        for r in x.chunks_exact(acc.len()) {
+            for (a, v) in acc.iter_mut().zip(r) {
+                *a += v;
+            }
+        }
+    }
+}
+
+/// Sums rows `(rows, dim)` into `out (dim)` (accumulating), in parallel with per-task partials
+/// when the buffer is at least [`PAR_MIN`] long.
 pub fn sum_rows_into(x: &[f32], rows: usize, dim: usize, out: &mut [f32]) {
+    let x = &x[..rows * dim];
+    let out = &mut out[..dim];
+    if x.len() < PAR_MIN {
+        sum_rows_chunk(x, out);
+        return;
+    }
     let chunk = rows_per_task(rows, dim) * dim;
-    let partial = x[..rows * dim]
+    // Partials in order, summed sequentially: deterministic whatever the task schedule.
+    let partials: Vec<Vec<f32>> = x
         .par_chunks(chunk)
         .map(|c| {
             let mut acc = vec![0.0f32; dim];
-            for r in c.chunks_exact(dim) {
-                for (a, v) in acc.iter_mut().zip(r) {
-                    *a += v;
-                }
-            }
+            sum_rows_chunk(c, &mut acc);
             acc
         })
-        .reduce(|| vec![0.0f32; dim], |mut a, b| {
-            for (x, y) in a.iter_mut().zip(&b) {
-                *x += y;
-            }
-            a
-        });
-    for (o, p) in out.iter_mut().zip(&partial) {
-        *o += p;
+        .collect();
+    for p in &partials {
+        out.iter_mut().zip(p).for_each(|(o, v)| *o += v);
     }
 }

@@ -1,9 +1,10 @@
 //! Runtime dispatch to AVX-512 and vectorizable scalar math.
 //!
 //! The workspace builds for baseline x86-64 (SSE2), so plain loops would never use the wide
-//! registers of the machines this runs on. [`multiversion!`] compiles a function body a second
-//! time with AVX-512 enabled and picks that copy at run time when the CPU has it; the math below
-//! is branch-free `f32` code (no libm calls) so that LLVM vectorizes the loops that use it.
+//! registers of the machines this runs on. [`multiversion!`] compiles a function body again with
+//! AVX-512 and with AVX2 + FMA enabled and picks the widest copy at run time; the math below is
+//! branch-free `f32` code (no libm calls) so that LLVM vectorizes the loops that use it. (The
+//! matrix kernels in [`crate::matmul`] are AVX-512 intrinsics, with `gemm` as their fallback.)
 
 /// Whether the CPU runs the AVX-512 (F, VL, DQ, BW) code paths; detected once by `std`.
 #[inline]
@@ -22,10 +23,24 @@ pub fn has_avx512() -> bool {
     }
 }
 
-/// Defines `fn name(args) -> ret` whose body is compiled twice, for the baseline target and
-/// with AVX-512 + FMA, and runs the AVX-512 copy when [`has_avx512`] holds. The body is an
+/// Whether the CPU has AVX2 and FMA (the middle tier of [`multiversion!`]).
+#[inline]
+pub fn has_avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Defines `fn name(args) -> ret` whose body is compiled three times, for AVX-512, for AVX2 +
+/// FMA and for the baseline target, and runs the widest copy the CPU supports. The body is an
 /// `#[inline(always)]` inner function, so everything it calls with `#[inline(always)]` (the
-/// math below) is vectorized with the wide registers too.
+/// math below) is vectorized with the wide registers too, and `f32::mul_add` becomes one FMA
+/// instruction (only the baseline copy, for CPUs older than 2013, pays a libm call for it).
 macro_rules! multiversion {
     ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$meta])*
@@ -38,9 +53,17 @@ macro_rules! multiversion {
                 unsafe fn wide($($arg: $ty),*) $(-> $ret)? {
                     imp($($arg),*)
                 }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2($($arg: $ty),*) $(-> $ret)? {
+                    imp($($arg),*)
+                }
                 if $crate::simd::has_avx512() {
                     // SAFETY: the CPU supports every feature `wide` is compiled with.
                     return unsafe { wide($($arg),*) };
+                }
+                if $crate::simd::has_avx2_fma() {
+                    // SAFETY: as above, for `avx2`.
+                    return unsafe { avx2($($arg),*) };
                 }
             }
             imp($($arg),*)
@@ -64,17 +87,17 @@ pub fn exp(x: f32) -> f32 {
     let x = x.clamp(-87.336_54, 88.722_83);
     // t holds round(x log2 e) in its low mantissa bits; reading them through the bit pattern
     // (not `as i32`, whose saturation LLVM scalarizes) keeps the whole function vectorized.
-    let t = x * LOG2E + ROUND;
+    let t = x.mul_add(LOG2E, ROUND);
     let n = t - ROUND;
     let ni = t.to_bits() as i32 - ROUND.to_bits() as i32;
-    let r = x - n * LN2_HI - n * LN2_LO;
+    let r = n.mul_add(-LN2_LO, n.mul_add(-LN2_HI, x));
     let mut p = 1.987_569_1e-4f32;
-    p = p * r + 1.398_199_9e-3;
-    p = p * r + 8.333_452e-3;
-    p = p * r + 4.166_579_6e-2;
-    p = p * r + 1.666_666_5e-1;
-    p = p * r + 5.000_000_1e-1;
-    let y = p * r * r + r + 1.0;
+    p = p.mul_add(r, 1.398_199_9e-3);
+    p = p.mul_add(r, 8.333_452e-3);
+    p = p.mul_add(r, 4.166_579_6e-2);
+    p = p.mul_add(r, 1.666_666_5e-1);
+    p = p.mul_add(r, 5.000_000_1e-1);
+    let y = (p * r).mul_add(r, r) + 1.0;
     // 2^n by building the exponent bits; n is in [-126, 128] here, so split it in two halves to
     // stay inside the normal range at both ends.
     let h = ni >> 1;
@@ -87,12 +110,10 @@ pub fn exp(x: f32) -> f32 {
     }
 }
 
-/// `tanh(x) = 1 - 2 / (exp(2x) + 1)`, through [`exp`]; absolute error below 3e-7, exact
-/// saturation to +-1 for |x| > 9.
+/// The logistic `1 / (1 + exp(-x))`, through [`exp`]; saturates cleanly to 0 and 1.
 #[inline(always)]
-pub fn tanh(x: f32) -> f32 {
-    let e = exp(2.0 * x.clamp(-9.0, 9.0));
-    1.0 - 2.0 / (e + 1.0)
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + exp(-x))
 }
 
 /// `erf(x)` in f32 by the rational approximation Eigen and TensorFlow use for float
@@ -104,18 +125,18 @@ pub fn erf(a: f32) -> f32 {
     let x = a.clamp(-4.0, 4.0);
     let x2 = x * x;
     let mut p = -2.726_142_3e-10f32;
-    p = p * x2 + 2.770_681_4e-08;
-    p = p * x2 - 2.101_024e-06;
-    p = p * x2 - 5.692_506_4e-05;
-    p = p * x2 - 7.349_906_3e-04;
-    p = p * x2 - 2.954_6e-03;
-    p = p * x2 - 1.609_603_3e-02;
+    p = p.mul_add(x2, 2.770_681_4e-08);
+    p = p.mul_add(x2, -2.101_024e-06);
+    p = p.mul_add(x2, -5.692_506_4e-05);
+    p = p.mul_add(x2, -7.349_906_3e-04);
+    p = p.mul_add(x2, -2.954_6e-03);
+    p = p.mul_add(x2, -1.609_603_3e-02);
     p *= x;
     let mut q = -1.456_607_2e-05f32;
-    q = q * x2 - 2.133_740_6e-04;
-    q = q * x2 - 1.682_827e-03;
-    q = q * x2 - 7.373_329_2e-03;
-    q = q * x2 - 1.426_473_9e-02;
+    q = q.mul_add(x2, -2.133_740_6e-04);
+    q = q.mul_add(x2, -1.682_827e-03);
+    q = q.mul_add(x2, -7.373_329_2e-03);
+    q = q.mul_add(x2, -1.426_473_9e-02);
     p / q
 }
 
@@ -169,12 +190,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn exp_tanh_erf_against_std_and_tables() {
+    fn exp_sigmoid_erf_against_std_and_tables() {
         for i in -2175..=2200 {
             let x = i as f32 * 0.04;
             let (got, want) = (exp(x) as f64, (x as f64).exp());
             assert!(((got - want) / want).abs() < 3e-7, "exp({x}) = {got} vs {want}");
-            assert!((tanh(x) as f64 - (x as f64).tanh()).abs() < 3e-7, "tanh({x})");
+            assert!((sigmoid(x) as f64 - 1.0 / (1.0 + (-x as f64).exp())).abs() < 2e-7, "sigmoid({x})");
         }
         assert_eq!(exp(-100.0), 0.0);
         assert_eq!(exp(f32::NEG_INFINITY), 0.0);

@@ -186,9 +186,9 @@ pub fn bench_train(name: &str, threads: usize, batch: usize, warmup: usize, step
             rng.uniform(&mut s, 0.5);
             s.iter_mut().for_each(|v| *v += 0.5);
             rng.normal(&mut eps, 1.0);
-            for b in 0..batch {
+            for (b, &sb) in s.iter().enumerate() {
                 let r = b * per..(b + 1) * per;
-                flow::interpolate(&fut[r.clone()], &eps[r.clone()], s[b], &mut x_s[r.clone()]);
+                flow::interpolate(&fut[r.clone()], &eps[r.clone()], sb, &mut x_s[r.clone()]);
                 flow::target(&fut[r.clone()], &eps[r.clone()], &mut target[r]);
             }
             model.encode_text(store.values(), &TextInputs { tokens: &text, mask: &mask, len: TEXT_LEN }, batch, &mut acts);

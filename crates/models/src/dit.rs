@@ -437,6 +437,7 @@ impl DitBlock {
 
     /// Backward: `dx` holds d(x_out) on entry and d(x_in) on return; `dctx += d(ctx)`;
     /// `s.d_modulation` receives d(modulation) (the caller folds it into the table and e0).
+    #[allow(clippy::too_many_arguments)]
     pub fn backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, c: &BlockContext<'_>, a: &BlockActs, dx: &mut [f32], dctx: &mut [f32], s: &mut BlockScratch) {
         let d = self.dims;
         let n = c.batch * c.tokens;
