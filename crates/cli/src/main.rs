@@ -17,6 +17,9 @@ use wbwam_motion::rotation::Quat;
 use wbwam_motion::source::{BvhSource, MotionSource, SmplSource};
 use wbwam_viz::{canonical_track, render_filmstrip, save_png, FilmstripOptions, Track, View};
 
+mod adapter_cmd;
+mod retarget_cmd;
+mod robot_cmd;
 mod stage1_cmd;
 mod text_cmd;
 
@@ -61,6 +64,14 @@ enum Command {
     /// Studies that train several runs.
     #[command(subcommand)]
     Study(stage1_cmd::StudyCmd),
+    /// Robot models: joint table and body tree.
+    #[command(subcommand)]
+    Robot(robot_cmd::RobotCmd),
+    /// Retarget human motion onto a robot (GMR-style whole-body IK).
+    Retarget(retarget_cmd::RetargetArgs),
+    /// The per-robot adapter G_e: robot joint state -> the 63-D motion space.
+    #[command(subcommand)]
+    Adapter(adapter_cmd::AdapterCmd),
     /// Write the built-in procedural (synthetic) motion source as BVH files.
     Synthetic {
         /// Output folder.
@@ -278,6 +289,9 @@ fn run(cli: Cli) -> Result<()> {
         Command::Pretrain(args) => stage1_cmd::pretrain_cmd(&args),
         Command::Eval(cmd) => stage1_cmd::eval_cmd(&cmd),
         Command::Study(cmd) => stage1_cmd::study_cmd(&cmd),
+        Command::Robot(cmd) => robot_cmd::run(cmd),
+        Command::Retarget(args) => retarget_cmd::run(&args),
+        Command::Adapter(cmd) => adapter_cmd::run(cmd),
     }
 }
 

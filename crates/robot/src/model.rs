@@ -1,0 +1,173 @@
+//! One kinematic tree for MJCF and URDF robots.
+//!
+//! Bodies are stored depth-first, so a body's parent always comes before it and `bodies[0]` is the
+//! root (the floating base of a humanoid, `pelvis`). Every body carries its pose in its parent's
+//! frame at joint zero and at most one hinge joint. Fixed frames (MJCF sites and bodies without a
+//! joint, URDF fixed joints) are bodies too, of kind [`BodyKind::Site`] or a jointless
+//! [`BodyKind::Link`], so toe, hand and head frames are targets like any link. Movable joints are
+//! numbered in model order, which for both formats is the depth-first order of the tree (= MuJoCo
+//! `qpos[7..]` for a floating-base robot).
+
+use std::path::{Path, PathBuf};
+
+use wbwam_motion::{Quat, Vec3};
+
+/// A problem loading a robot model.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    /// The file is not well-formed XML.
+    #[error("{path}:{line}: malformed XML: {message}")]
+    Xml { path: PathBuf, line: u32, message: String },
+    /// An element or attribute is missing or has a bad value.
+    #[error("{path}:{line}: {message}")]
+    Invalid { path: PathBuf, line: u32, message: String },
+    /// The file extension names no known format.
+    #[error("{path}: unknown robot model format (expected .xml/.mjcf for MJCF or .urdf)")]
+    UnknownFormat { path: PathBuf },
+}
+
+/// What a body is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BodyKind {
+    /// A rigid link (MJCF `<body>`, URDF `<link>`).
+    Link,
+    /// A fixed frame on a link (MJCF `<site>`), with no mass of its own.
+    Site,
+}
+
+/// A body of the kinematic tree.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Body {
+    /// Name, unique in the model.
+    pub name: String,
+    /// Parent body; `None` only for the root.
+    pub parent: Option<usize>,
+    /// Position in the parent frame at joint zero, metres.
+    pub pos: Vec3,
+    /// Orientation in the parent frame at joint zero.
+    pub quat: Quat,
+    /// The hinge joint that moves this body relative to its parent, if any.
+    pub joint: Option<usize>,
+    /// Link or site.
+    pub kind: BodyKind,
+}
+
+/// A hinge (revolute) joint.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Joint {
+    /// Name, unique in the model.
+    pub name: String,
+    /// The body this joint moves.
+    pub body: usize,
+    /// Unit rotation axis in the body frame.
+    pub axis: Vec3,
+    /// Point on the axis in the body frame, metres (MJCF `joint pos`; zero for URDF).
+    pub anchor: Vec3,
+    /// Position limits `[lo, hi]` in radians, when the model states them.
+    pub range: Option<[f64; 2]>,
+}
+
+/// A robot's kinematic tree.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RobotModel {
+    /// The model's name (MJCF `model`, URDF `robot name`).
+    pub name: String,
+    /// Bodies, depth-first; `bodies[0]` is the root.
+    pub bodies: Vec<Body>,
+    /// Movable joints in model order.
+    pub joints: Vec<Joint>,
+    /// Whether the root has a free joint (a floating base).
+    pub floating_base: bool,
+    /// Elements the loader ignored, one line each (unknown elements are not errors).
+    pub warnings: Vec<String>,
+}
+
+impl RobotModel {
+    /// Number of movable joints (the robot's joint-state dimension `d_e`).
+    pub fn dof(&self) -> usize {
+        self.joints.len()
+    }
+
+    /// Index of the body (link or site) named `name`.
+    pub fn body_index(&self, name: &str) -> Option<usize> {
+        self.bodies.iter().position(|b| b.name == name)
+    }
+
+    /// Index of the joint named `name`.
+    pub fn joint_index(&self, name: &str) -> Option<usize> {
+        self.joints.iter().position(|j| j.name == name)
+    }
+
+    /// Joint names in model order.
+    pub fn joint_names(&self) -> Vec<&str> {
+        self.joints.iter().map(|j| j.name.as_str()).collect()
+    }
+
+    /// Whether body `a` is `b` or one of its ancestors.
+    pub fn is_ancestor(&self, a: usize, mut b: usize) -> bool {
+        loop {
+            if a == b {
+                return true;
+            }
+            match self.bodies[b].parent {
+                Some(p) => b = p,
+                None => return false,
+            }
+        }
+    }
+
+    /// Checks the invariants every loader must establish: parents first, joints pointing at their
+    /// bodies, unit axes, ordered limits, unique names.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.bodies.is_empty() {
+            return Err("the model has no bodies".into());
+        }
+        for (i, b) in self.bodies.iter().enumerate() {
+            match b.parent {
+                None if i != 0 => return Err(format!("body `{}` has no parent but is not the root", b.name)),
+                Some(p) if p >= i => return Err(format!("body `{}` comes before its parent", b.name)),
+                _ => {}
+            }
+            if let Some(j) = b.joint {
+                if self.joints.get(j).map(|jt| jt.body) != Some(i) {
+                    return Err(format!("body `{}` and joint {j} disagree", b.name));
+                }
+            }
+            if self.bodies[..i].iter().any(|o| o.name == b.name) {
+                return Err(format!("body name `{}` is used twice", b.name));
+            }
+        }
+        for (j, jt) in self.joints.iter().enumerate() {
+            if self.bodies.get(jt.body).and_then(|b| b.joint) != Some(j) {
+                return Err(format!("joint `{}` and its body disagree", jt.name));
+            }
+            let n = wbwam_motion::rotation::norm(jt.axis);
+            if (n - 1.0).abs() > 1e-9 {
+                return Err(format!("joint `{}` axis is not unit ({n})", jt.name));
+            }
+            if let Some([lo, hi]) = jt.range {
+                if !(lo <= hi) {
+                    return Err(format!("joint `{}` range {lo} .. {hi} is empty", jt.name));
+                }
+            }
+            if self.joints[..j].iter().any(|o| o.name == jt.name) {
+                return Err(format!("joint name `{}` is used twice", jt.name));
+            }
+        }
+        Ok(())
+    }
+
+    /// Loads an MJCF (`.xml`, `.mjcf`) or URDF (`.urdf`) file.
+    pub fn load(path: impl AsRef<Path>) -> Result<RobotModel, ModelError> {
+        let path = path.as_ref();
+        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+        match ext.as_str() {
+            "xml" | "mjcf" => crate::mjcf::load(path),
+            "urdf" => crate::urdf::load(path),
+            _ => Err(ModelError::UnknownFormat { path: path.to_path_buf() }),
+        }
+    }
+}
