@@ -19,6 +19,7 @@ use wbwam_viz::{canonical_track, render_filmstrip, save_png, FilmstripOptions, T
 
 mod adapter_cmd;
 mod retarget_cmd;
+mod robot_preview;
 mod robot_cmd;
 mod stage1_cmd;
 mod text_cmd;
@@ -119,7 +120,7 @@ enum BenchSet {
 }
 
 #[derive(Args, Clone)]
-struct RigArgs {
+pub(crate) struct RigArgs {
     /// Built-in rig profile (see `wbwam motion rigs`); auto-detected when neither this nor --mapping is given.
     #[arg(long, conflicts_with = "mapping")]
     rig: Option<String>,
@@ -347,7 +348,7 @@ fn demo(out: &Path, clips: usize, seed: u64, steps: u64) -> Result<()> {
     stage1_cmd::demo_stage1(&corpus_dir, out, "tiny", steps)
 }
 
-fn load_any(input: &Path, rig: &RigArgs, fps: f64) -> Result<wbwam_motion::source::Loaded> {
+pub(crate) fn load_any(input: &Path, rig: &RigArgs, fps: f64) -> Result<wbwam_motion::source::Loaded> {
     let name = input.to_string_lossy().to_ascii_lowercase();
     let loaded = if name.ends_with(".npz") {
         SmplSource::default().load(input, fps)?

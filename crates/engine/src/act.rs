@@ -1,4 +1,4 @@
-//! Activations and their derivatives: exact (erf) GELU, tanh GELU, SiLU.
+//! Activations and their derivatives: exact (erf) GELU, tanh GELU, SiLU, ReLU.
 //!
 //! Backward functions take the forward input `x` and multiply the upstream gradient in place.
 //! The loops are branch-free over [`crate::simd`]'s math, compiled for AVX-512 where present,
@@ -74,6 +74,24 @@ multiversion! {
     }
 }
 
+multiversion! {
+    fn relu_forward_chunk(x: &[f32], y: &mut [f32]) {
+        // Not `x.max(0.0)`, which maps NaN to 0: a NaN must reach the loss check.
+        for (y, &x) in y.iter_mut().zip(x) {
+            *y = if x < 0.0 { 0.0 } else { x };
+        }
+    }
+}
+
+multiversion! {
+    fn relu_backward_chunk(x: &[f32], d: &mut [f32]) {
+        // The derivative at 0 is taken as 0, as PyTorch does.
+        for (d, &x) in d.iter_mut().zip(x) {
+            *d = if x > 0.0 { *d } else { 0.0 };
+        }
+    }
+}
+
 /// Exact GELU `x * Phi(x)`, out of place.
 pub fn gelu_erf_forward(x: &[f32], y: &mut [f32]) {
     for_each_chunk(x, y, gelu_erf_forward_chunk);
@@ -102,6 +120,16 @@ pub fn silu_forward(x: &[f32], y: &mut [f32]) {
 /// `dy *= SiLU'(x)`.
 pub fn silu_backward(x: &[f32], dy: &mut [f32]) {
     for_each_chunk(x, dy, silu_backward_chunk);
+}
+
+/// ReLU `max(x, 0)`, out of place.
+pub fn relu_forward(x: &[f32], y: &mut [f32]) {
+    for_each_chunk(x, y, relu_forward_chunk);
+}
+
+/// `dy *= ReLU'(x)`: 1 where `x > 0`, else 0 (also at `x = 0`, as PyTorch).
+pub fn relu_backward(x: &[f32], dy: &mut [f32]) {
+    for_each_chunk(x, dy, relu_backward_chunk);
 }
 
 #[cfg(test)]
@@ -153,5 +181,24 @@ mod tests {
             let want = 0.5 * x as f64 * (1.0 + erf_f64(x as f64 * std::f64::consts::FRAC_1_SQRT_2));
             assert!((y as f64 - want).abs() < 1e-6, "gelu_erf({x}) = {y} vs {want}");
         }
+    }
+
+    #[test]
+    fn relu_and_its_derivative() {
+        let x = [-2.0f32, -0.0, 0.0, 1e-7, 3.5];
+        let mut y = [9.0f32; 5];
+        relu_forward(&x, &mut y);
+        assert_eq!(y, [0.0, 0.0, 0.0, 1e-7, 3.5]);
+        let mut d = [2.0f32; 5];
+        relu_backward(&x, &mut d);
+        assert_eq!(d, [0.0, 0.0, 0.0, 2.0, 2.0]);
+        let mut nan = [0.0f32];
+        relu_forward(&[f32::NAN], &mut nan);
+        assert!(nan[0].is_nan(), "NaN propagates");
+        // The parallel path (long buffers) gives the same values.
+        let long: Vec<f32> = (0..100_000).map(|i| (i as f32 - 50_000.0) * 1e-3).collect();
+        let mut out = vec![0.0f32; long.len()];
+        relu_forward(&long, &mut out);
+        assert!(long.iter().zip(&out).all(|(&x, &y)| y == x.max(0.0)));
     }
 }

@@ -1,5 +1,6 @@
 //! wbwam-models: the models of WholeBodyWAM, built on `wbwam-engine`.
 //!
+//! - [`adapter`]: the per-robot adapter G_e (robot joint state -> 63-D), a three-layer MLP.
 //! - [`dit`]: the Wan2.2-style DiT block (modulated self-attention, cross-attention to text,
 //!   modulated FFN), forward and backward, shared by every expert.
 //! - [`motion_expert`]: Stage I, the language-conditioned Motion Expert.
@@ -7,6 +8,7 @@
 //! - [`bench`]: train-step and sampling benchmarks on the PyTorch reference's protocol.
 //! - [`init`]: seeded initialization matching PyTorch's defaults.
 
+pub mod adapter;
 pub mod bench;
 pub mod dit;
 pub mod flow;

@@ -6,6 +6,8 @@
 //! motion library's `Quat` (scalar first) in memory, while the Unitree CSV and the `.npz` output store
 //! them x, y, z, w (scalar last) as Unitree does.
 
+pub mod agreement;
+pub mod builtin;
 pub mod gmr;
 pub mod humanoid;
 pub mod ik;
@@ -18,3 +20,5 @@ pub mod urdf;
 
 pub use kinematics::{Pose, RobotState};
 pub use model::{Body, BodyKind, Joint, ModelError, RobotModel};
+pub use humanoid::{HumanoidError, JointStateMotion};
+pub use lerobot::LeRobotInfo;
