@@ -2,6 +2,7 @@
 //! (`d_e` joint angles, radians, the robot's model order) to one frame of the unified 63-D
 //! motion space (21 canonical SMPL-X body joints, local axis-angle, root-free).
 //!
+//! - [`make`]: pairs made by retargeting a corpus's human sequences onto the robot.
 //! - [`pairs`]: the on-disk store of (joint state, 63-D) pairs, a corpus plus aligned `dof` shards.
 //! - [`joints`]: which canonical joints a robot cannot express, and the body-part groups.
 //! - [`normalize`]: z-score statistics of input and output, one owner of both directions.
@@ -17,6 +18,7 @@ pub mod apply;
 pub mod checkpoint;
 pub mod eval;
 pub mod joints;
+pub mod make;
 pub mod normalize;
 pub mod pairs;
 pub mod train;

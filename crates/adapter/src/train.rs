@@ -20,7 +20,7 @@ use wbwam_models::init::InitRng;
 use wbwam_motion::mpjre_degrees;
 use wbwam_motion::skeleton::POSE_DIM;
 
-use crate::apply::{forward_normalized, predict};
+use crate::apply::{forward_normalized, wrap_axis_angle};
 use crate::checkpoint::{AdapterCheckpoint, CheckpointConfig, CHECKPOINT_FORMAT, CHECKPOINT_VERSION};
 use crate::normalize::Normalizer;
 use crate::pairs::{FrameRef, PairSet};
@@ -182,7 +182,10 @@ impl HeldoutSet {
         let y = forward_normalized(model, store, &x);
         let mut d = vec![0.0f32; y.len()];
         let heldout_loss = mse_with_grad(&y, &self.target, &mut d);
-        let poses = predict(model, store, normalizer, &self.dof);
+        // The rest of `predict` (what `apply` runs) on the same outputs.
+        let mut poses = y;
+        normalizer.denormalize_output(&mut poses);
+        wrap_axis_angle(&mut poses);
         HeldoutReport { step, heldout_loss, heldout_mpjre_deg: mpjre_degrees(&poses, &self.poses), frames: self.poses.len() / POSE_DIM }
     }
 }

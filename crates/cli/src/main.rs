@@ -115,6 +115,8 @@ enum BenchSet {
     Corpus,
     /// Train step and 4-step sampling of the Motion Expert, on the PyTorch reference's protocol.
     Engine,
+    /// Retargeting human motion onto the G1 (one core).
+    Retarget,
     /// Both.
     All,
 }
@@ -278,11 +280,14 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Bench { data, corpus, json, only } => {
             // The engine benchmarks use every core; the corpus ones pin one, so they run last.
-            if only != BenchSet::Corpus {
+            if matches!(only, BenchSet::All | BenchSet::Engine) {
                 bench_engine(json)?;
             }
-            if only != BenchSet::Engine {
-                bench(data, corpus, json)?;
+            if matches!(only, BenchSet::All | BenchSet::Corpus) {
+                bench(data.clone(), corpus, json)?;
+            }
+            if matches!(only, BenchSet::All | BenchSet::Retarget) {
+                retarget_cmd::bench(data, json)?;
             }
             Ok(())
         }

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use wbwam_robot::agreement::agreement;
 use wbwam_robot::builtin::RobotSpec;
 use wbwam_robot::humanoid::{read_unitree_csv, write_joint_npz, write_unitree_csv, JointStateMotion};
-use wbwam_robot::retarget::{human_from_canonical, LimitSet, RetargetOptions, Retargeted, Retargeter};
+use wbwam_robot::retarget::{human_from_bvh, human_from_canonical, LimitSet, RetargetOptions, Retargeted, Retargeter};
 
 use crate::RigArgs;
 
@@ -35,6 +35,10 @@ pub struct RetargetArgs {
     /// print per-group joint-angle agreement with it.
     #[arg(long)]
     pub reference: Option<PathBuf>,
+    /// The optional native cross-check: GMR's LAFAN1 configuration (`bvh_lafan1_to_g1.json`) on
+    /// the BVH's own skeleton (cm, Y up) instead of the canonical path with `smplx_to_g1.json`.
+    #[arg(long)]
+    pub native: bool,
     /// Output format for folders: csv or npz.
     #[arg(long, default_value = "csv")]
     pub format: String,
@@ -65,18 +69,19 @@ pub fn run(args: &RetargetArgs) -> Result<()> {
         return run_folder(args, &spec, options);
     }
     let start = Instant::now();
-    let (done, dropped) = retarget_file(&args.input, &spec, options, &args.rig)?;
+    let (done, dropped) = retarget_file(&args.input, &spec, options, &args.rig, args.native)?;
     let secs = start.elapsed().as_secs_f64();
     write_output(&args.out, &spec, &done)?;
     let r = &done.report;
     println!(
-        "{} -> {}: {} frames in {:.2} s ({:.0} frames/s, one core), {:.1} IK steps per frame",
+        "{} -> {}: {} frames in {:.2} s ({:.0} frames/s, one core), {:.1} IK steps per frame, {} fresh starts taken",
         args.input.display(),
         args.out.display(),
         r.frames,
         secs,
         r.frames as f64 / secs,
-        r.mean_ik_steps
+        r.mean_ik_steps,
+        r.restarts
     );
     println!(
         "  body position error {:.1} cm; limit violations {}; lowest sole {:.3} m ({} frames lifted, max {:.3} m); human shifted {:+.3} m; max joint step {:.1} deg, {} jumps > 20 deg",
@@ -93,6 +98,9 @@ pub fn run(args: &RetargetArgs) -> Result<()> {
         compare(reference, &spec, &done, dropped)?;
     }
     if let Some(png) = &args.preview {
+        if args.native {
+            bail!("--preview draws the canonical path; leave out --native");
+        }
         crate::robot_preview::write(png, &args.input, &args.rig, &spec, &done)?;
         println!("  preview: {}", png.display());
     }
@@ -101,7 +109,15 @@ pub fn run(args: &RetargetArgs) -> Result<()> {
 
 /// Loads a motion file, canonicalizes it and retargets it; returns the result and the source
 /// frames dropped at the start (leading non-motion frames).
-pub fn retarget_file(input: &Path, spec: &RobotSpec, options: RetargetOptions, rig: &RigArgs) -> Result<(Retargeted, usize)> {
+pub fn retarget_file(input: &Path, spec: &RobotSpec, options: RetargetOptions, rig: &RigArgs, native: bool) -> Result<(Retargeted, usize)> {
+    if native {
+        let config = spec.lafan1_config.as_ref().with_context(|| format!("{} has no LAFAN1 IK configuration", spec.name))?;
+        let bvh = wbwam_motion::bvh::Bvh::read(input)?;
+        // LAFAN1 stores centimetres.
+        let human = human_from_bvh(&bvh, 0.01);
+        let done = Retargeter::new(spec, config, options).run(&human).with_context(|| format!("retargeting {}", input.display()))?;
+        return Ok((done, 0));
+    }
     let loaded = crate::load_any(input, rig, 30.0).with_context(|| format!("reading {}", input.display()))?;
     let human = human_from_canonical(&loaded.motion);
     let done = Retargeter::new(spec, &spec.smplx_config, options).run(&human).with_context(|| format!("retargeting {}", input.display()))?;
@@ -187,7 +203,7 @@ fn run_folder(args: &RetargetArgs, spec: &RobotSpec, options: RetargetOptions) -
             let stem = f.file_name().and_then(|n| n.to_str()).unwrap_or("motion");
             let stem = stem.trim_end_matches(".gz").trim_end_matches(".bvh").trim_end_matches(".npz");
             let out = args.out.join(format!("{stem}.{ext}"));
-            let r = retarget_file(f, spec, options, &args.rig).and_then(|(done, _)| {
+            let r = retarget_file(f, spec, options, &args.rig, args.native).and_then(|(done, _)| {
                 write_output(&out, spec, &done)?;
                 Ok(done.report.frames)
             });
@@ -218,5 +234,56 @@ fn run_folder(args: &RetargetArgs, spec: &RobotSpec, options: RetargetOptions) -
         frames as f64 / secs,
         rayon::current_num_threads()
     );
+    Ok(())
+}
+
+/// `wbwam bench --only retarget`: retargeting speed on one core, end to end (read, canonicalize,
+/// IK, ground) and IK alone, on the two LAFAN1 clips of `DATA/humanoid/lafan1_human_bvh` (default
+/// data `../shared/data`), else on the built-in synthetic source.
+pub fn bench(data: Option<PathBuf>, json: bool) -> Result<()> {
+    let spec = RobotSpec::builtin("g1")?;
+    let dir = data.unwrap_or_else(|| PathBuf::from("../shared/data")).join("humanoid/lafan1_human_bvh");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .map(|r| r.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.to_string_lossy().ends_with(".bvh.gz")).collect())
+        .unwrap_or_default();
+    files.sort();
+    let tmp;
+    let (what, rig) = if files.is_empty() {
+        tmp = std::env::temp_dir().join(format!("wbwam-bench-retarget-{}", std::process::id()));
+        files = wbwam_motion::synthetic::write_dataset(&tmp, 0, 2, 20.0, 30.0)?;
+        ("synthetic (../shared/data absent)", RigArgs { rig: None, mapping: None })
+    } else {
+        ("LAFAN1 dance1 + walk4", RigArgs { rig: Some("lafan1".into()), mapping: None })
+    };
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let (frames, total, ik) = pool.install(|| -> Result<(usize, f64, f64)> {
+        let (mut frames, mut total, mut ik) = (0, 0.0, 0.0);
+        for f in &files {
+            let t0 = Instant::now();
+            let loaded = crate::load_any(f, &rig, 30.0)?;
+            let human = human_from_canonical(&loaded.motion);
+            let t1 = Instant::now();
+            let done = Retargeter::new(&spec, &spec.smplx_config, RetargetOptions::default()).run(&human)?;
+            ik += t1.elapsed().as_secs_f64();
+            total += t0.elapsed().as_secs_f64();
+            frames += done.report.frames;
+        }
+        Ok((frames, total, ik))
+    })?;
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
+        .unwrap_or_else(|| "unknown CPU".into());
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"retarget": {"data": what, "frames": frames, "end_to_end_fps_per_core": frames as f64 / total, "ik_fps_per_core": frames as f64 / ik, "cpu": cpu}})
+        );
+    } else {
+        println!("retargeting onto the G1, one core of {cpu}, data: {what}");
+        println!("  end to end (read BVH, canonicalize, FK, two-stage IK, ground): {:>7.0} frames/s ({frames} frames in {total:.2} s)", frames as f64 / total);
+        println!("  IK alone (targets, both stages, both starts, report):          {:>7.0} frames/s", frames as f64 / ik);
+        println!("  GMR for comparison: 35-45 fps (i9-13900K) and 60-70 (Threadripper 7960X) per its README; its IK loop alone 156-230 frames/s on one core of this machine type");
+    }
     Ok(())
 }

@@ -45,8 +45,9 @@ pub fn run(cmd: RobotCmd) -> Result<()> {
 /// Loads a model file or a built-in; returns it with a line saying where it came from.
 fn load(arg: &Path) -> Result<(RobotModel, String)> {
     if let Some((name, path, text)) = BUILTINS.iter().find(|(n, _, _)| arg.as_os_str() == *n) {
-        let model = mjcf::parse_str(text, Path::new(path)).with_context(|| format!("loading built-in model `{name}`"))?;
-        return Ok((model, format!("MJCF, built-in `{name}` ({path})")));
+        let model =
+            mjcf::parse_str(text, Path::new(path)).with_context(|| format!("loading built-in model `{name}`"))?;
+        return Ok((model, format!("MJCF, built-in `{name}` = {path}")));
     }
     let model = RobotModel::load(arg).with_context(|| format!("loading robot model {}", arg.display()))?;
     let ext = arg.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();

@@ -16,9 +16,24 @@
 //! fps = 120                       # optional override of the file's rate
 //! text = "cmu"                    # "cmu", "bandai", "humanml3d", "tsv" or "none"
 //! text_path = "cmu/trial_descriptions.csv"
-//! capture = "cmu-trial"           # "cmu-trial" (the subject_trial id) or "file" (default)
+//! capture = "cmu-trial"           # "cmu-trial" (the subject_trial id), "file" (default) or "stem"
 //! weight = 1.0
+//!
+//! [[source]]                      # robot joint states through the robot's adapter G_e
+//! name = "g1-moves"
+//! paths = ["humanoid/g1_moves/*.csv.gz"]
+//! format = "humanoid"
+//! robot = "g1"                    # a built-in robot (its model names the CSV columns)
+//! layout = "unitree-csv"          # "unitree-csv", "npz" or "lerobot" (paths name dataset roots)
+//! fps = 60                        # required for unitree-csv (the CSV does not store it)
+//! adapter = "../runs/adapter-g1"  # checkpoint, relative to the config file's folder (not `root`)
+//! capture = "stem"                # the default for humanoid sources: the bare take name
 //! ```
+//!
+//! A humanoid sequence is read with its layout's reader, reduced to the joints the adapter reads
+//! (a sequence lacking any is rejected, naming them, never zero-filled), mapped to the 63-D by the
+//! adapter at the file's rate, given the canonical root pose of the robot's floating base
+//! (required), resampled to 30 fps and filtered like every other source.
 
 use std::path::{Path, PathBuf};
 
@@ -85,6 +100,20 @@ pub enum Format {
     Bvh,
     /// SMPL-family `.npz`.
     Smpl,
+    /// Robot joint states (see [`JointLayout`]), mapped into the 63-D by an adapter.
+    Humanoid,
+}
+
+/// File layout of a humanoid source (the readers of `wbwam_robot`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum JointLayout {
+    /// Unitree CSV (`.csv` or `.csv.gz`): root pose and the robot model's joints per row.
+    UnitreeCsv,
+    /// The joint-state `.npz` of `wbwam_robot::humanoid` (named joints, optional root).
+    Npz,
+    /// LeRobot v2.1 dataset roots; every episode on disk is one sequence.
+    Lerobot,
 }
 
 /// Where a sequence's texts come from.
@@ -105,14 +134,17 @@ pub enum TextSource {
 }
 
 /// How copies of one capture are recognised.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum CaptureRule {
-    /// The source name and the file stem.
-    #[default]
+    /// The source name and the file stem (`lafan1:walk4_subject1`): the default except for
+    /// humanoid sources.
     File,
     /// The CMU `subject_trial` id (`07_01`), shared by every rig of that trial.
     CmuTrial,
+    /// The bare file stem (`walk4_subject1`), shared by every source that names a take alike (a
+    /// robot retarget named after its human take): the default for humanoid sources.
+    Stem,
 }
 
 /// One source of the corpus.
@@ -127,6 +159,15 @@ pub struct SourceConfig {
     pub format: Format,
     /// Built-in rig profile name (BVH).
     pub rig: Option<String>,
+    /// Built-in robot name (humanoid).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<String>,
+    /// Joint-state file layout (humanoid).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub layout: Option<JointLayout>,
+    /// Adapter checkpoint (humanoid), resolved against the config file's folder.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adapter: Option<PathBuf>,
     /// User mapping TOML (BVH).
     pub mapping: Option<PathBuf>,
     /// Frame-rate override.
@@ -136,9 +177,10 @@ pub struct SourceConfig {
     pub text: TextSource,
     /// File the texts come from (CMU csv, TSV table, HumanML3D folder).
     pub text_path: Option<PathBuf>,
-    /// Capture-id rule.
+    /// Capture-id rule; `None` means the format's default (see [`SourceConfig::capture_rule`]).
+    /// [`CorpusConfig::from_toml`] fills it in, so the stored config states it.
     #[serde(default)]
-    pub capture: CaptureRule,
+    pub capture: Option<CaptureRule>,
     /// Sampling weight.
     #[serde(default = "one")]
     pub weight: f64,
@@ -157,12 +199,47 @@ impl SourceConfig {
             format: Format::Bvh,
             rig: Some(wbwam_motion::synthetic::SYNTH_RIG.into()),
             mapping: None,
+            robot: None,
+            layout: None,
+            adapter: None,
             fps: None,
             text: if texts.is_some() { TextSource::Tsv } else { TextSource::None },
             text_path: texts,
-            capture: CaptureRule::File,
+            capture: Some(CaptureRule::File),
             weight: 1.0,
         }
+    }
+
+    /// The capture rule in force: the configured one, else [`CaptureRule::Stem`] for humanoid
+    /// sources (a robot clip named after its take shares the take's split side) and
+    /// [`CaptureRule::File`] for the others.
+    pub fn capture_rule(&self) -> CaptureRule {
+        self.capture.unwrap_or(match self.format {
+            Format::Humanoid => CaptureRule::Stem,
+            Format::Bvh | Format::Smpl => CaptureRule::File,
+        })
+    }
+
+    /// The humanoid fields: present and consistent for `format = "humanoid"`, absent otherwise.
+    fn check_humanoid(&self) -> Result<(), String> {
+        let fields = [("robot", self.robot.is_some()), ("layout", self.layout.is_some()), ("adapter", self.adapter.is_some())];
+        let named = |set: bool| fields.iter().filter(|f| f.1 == set).map(|f| f.0).collect::<Vec<_>>().join(", ");
+        if self.format != Format::Humanoid {
+            if fields.iter().any(|f| f.1) {
+                return Err(format!("{} only apply to format = \"humanoid\"", named(true)));
+            }
+            return Ok(());
+        }
+        if self.rig.is_some() || self.mapping.is_some() {
+            return Err("rig and mapping do not apply to format = \"humanoid\"".into());
+        }
+        if fields.iter().any(|f| !f.1) {
+            return Err(format!("format = \"humanoid\" needs {}", named(false)));
+        }
+        if self.layout == Some(JointLayout::UnitreeCsv) && self.fps.is_none() {
+            return Err("layout = \"unitree-csv\" needs fps (the CSV does not store its frame rate)".into());
+        }
+        Ok(())
     }
 }
 
@@ -203,9 +280,18 @@ impl CorpusConfig {
             if matches!(s.text, TextSource::Cmu | TextSource::Tsv | TextSource::Humanml3d) && s.text_path.is_none() {
                 return Err(invalid(format!("text = {:?} needs text_path", s.text)));
             }
+            if let Some(f) = s.fps {
+                if !(f.is_finite() && f > 0.0) {
+                    return Err(invalid(format!("fps must be a positive number, not {f}")));
+                }
+            }
+            s.check_humanoid().map_err(invalid)?;
             s.paths = s.paths.iter().map(|p| root.join(p).to_string_lossy().into_owned()).collect();
             s.mapping = s.mapping.as_ref().map(|m| root.join(m));
             s.text_path = s.text_path.as_ref().map(|m| root.join(m));
+            // A checkpoint belongs to the project, not to the data under `root`.
+            s.adapter = s.adapter.as_ref().map(|a| base.join(a));
+            s.capture = Some(s.capture_rule());
         }
         c.root = Some(root);
         Ok(c)

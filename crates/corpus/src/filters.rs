@@ -25,6 +25,13 @@ pub enum Rejection {
     RootJump { frame: usize, meters: f64 },
     /// Fewer frames than the minimum.
     TooShort { frames: usize },
+    /// A humanoid sequence lacks joints its adapter reads (model names, in the adapter's order);
+    /// the joints are never zero-filled.
+    MissingJoints { joints: Vec<String> },
+    /// A humanoid sequence has no root (floating-base) pose, which the root metadata needs.
+    NoRoot,
+    /// The adapter could not map a humanoid sequence.
+    Adapter { error: String },
 }
 
 impl Rejection {
@@ -37,6 +44,9 @@ impl Rejection {
             Rejection::Discontinuity { .. } => "discontinuity",
             Rejection::RootJump { .. } => "root-jump",
             Rejection::TooShort { .. } => "too-short",
+            Rejection::MissingJoints { .. } => "missing-joints",
+            Rejection::NoRoot => "no-root",
+            Rejection::Adapter { .. } => "adapter",
         }
     }
 }

@@ -297,16 +297,23 @@ fn to_c_order<T: Clone>(stored: &[T], shape: &[usize], strides: &[u64]) -> Vec<T
     out
 }
 
-/// Write `motion` as a canonical npz at `path` (layout in the module doc), replacing any file there.
-///
-/// The archive is written to a temporary file in the same directory, flushed to disk and then
-/// renamed over `path`, so readers never see a half-written file and a crash leaves the old one.
+/// Write `motion` as a canonical npz at `path` (layout in the module doc), replacing any file there,
+/// atomically (see [`write_atomically`]): readers never see a half-written file and a crash leaves
+/// the old one.
 pub fn write_canonical_npz(path: impl AsRef<Path>, motion: &CanonicalMotion, source_rig: &str) -> Result<(), NpzError> {
     let path = path.as_ref();
     check_motion_lengths(path, motion)?;
-    let io_err = |source| NpzError::Io { path: path.to_path_buf(), source };
+    write_atomically(path, |file| write_canonical_members(file, motion, source_rig))
+        .map_err(|source| NpzError::Io { path: path.to_path_buf(), source })
+}
+
+/// Writes a file atomically: `write` fills a fresh temp file next to `path` (same directory, so the
+/// rename never crosses file systems), which is then synced and renamed over `path`. On any failure
+/// the temp file is removed and `path` is left as it was. Returns the I/O error of whichever step
+/// failed; callers attach the path in their own error type.
+pub fn write_atomically(path: &Path, write: impl FnOnce(&mut File) -> io::Result<()>) -> io::Result<()> {
     let file_name =
-        path.file_name().ok_or_else(|| io_err(io::Error::new(io::ErrorKind::InvalidInput, "path has no file name")))?;
+        path.file_name().ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "path has no file name"))?;
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
@@ -323,14 +330,17 @@ pub fn write_canonical_npz(path: impl AsRef<Path>, motion: &CanonicalMotion, sou
         .write(true)
         .create_new(true)
         .open(&tmp)
-        .and_then(|file| write_canonical_members(file, motion, source_rig))
+        .and_then(|mut file| {
+            write(&mut file)?;
+            // Data on disk before the rename makes the new name visible.
+            file.sync_all()
+        })
         .and_then(|()| fs::rename(&tmp, path));
-    if let Err(e) = result {
+    if result.is_err() {
         // Best effort: the temp file may not exist if creating it was what failed.
         let _ = fs::remove_file(&tmp);
-        return Err(io_err(e));
     }
-    Ok(())
+    result
 }
 
 /// The frame counts of the three per-frame arrays must agree before anything is written.
@@ -354,33 +364,33 @@ fn check_motion_lengths(path: &Path, motion: &CanonicalMotion) -> Result<(), Npz
     Ok(())
 }
 
-fn write_canonical_members(file: File, motion: &CanonicalMotion, source_rig: &str) -> io::Result<()> {
+fn write_canonical_members(file: &mut File, motion: &CanonicalMotion, source_rig: &str) -> io::Result<()> {
     let mut npz = NpzWriter::new(BufWriter::new(file));
     let t = motion.frames() as u64;
     let n = NUM_SKELETON_JOINTS as u64;
-    put::<f32, _>(&mut npz, "poses", "<f4", &[t, POSE_DIM as u64], &motion.poses)?;
-    put::<f32, _>(&mut npz, "root_orient", "<f4", &[t, 3], &motion.root_orient)?;
-    put::<f32, _>(&mut npz, "trans", "<f4", &[t, 3], &motion.trans)?;
-    put::<f64, _>(&mut npz, "fps", "<f8", &[], [&motion.fps])?;
-    put::<str, _>(&mut npz, "joint_names", &unicode_descr(&skeleton::JOINT_NAMES), &[n], skeleton::JOINT_NAMES)?;
-    put::<i32, _>(&mut npz, "parents", "<i4", &[n], &skeleton::PARENTS)?;
+    write_array::<f32, _>(&mut npz, "poses", "<f4", &[t, POSE_DIM as u64], &motion.poses)?;
+    write_array::<f32, _>(&mut npz, "root_orient", "<f4", &[t, 3], &motion.root_orient)?;
+    write_array::<f32, _>(&mut npz, "trans", "<f4", &[t, 3], &motion.trans)?;
+    write_array::<f64, _>(&mut npz, "fps", "<f8", &[], [&motion.fps])?;
+    let names_descr = unicode_descr(&skeleton::JOINT_NAMES);
+    write_array::<str, _>(&mut npz, "joint_names", &names_descr, &[n], skeleton::JOINT_NAMES)?;
+    write_array::<i32, _>(&mut npz, "parents", "<i4", &[n], &skeleton::PARENTS)?;
     let offsets: Vec<f32> = skeleton::rest_offsets().iter().flatten().map(|&v| v as f32).collect();
-    put::<f32, _>(&mut npz, "rest_offsets", "<f4", &[n, 3], &offsets)?;
-    put::<str, _>(&mut npz, "source_rig", &unicode_descr(&[source_rig]), &[], [source_rig])?;
-    let buffered = npz.zip_writer().finish()?;
-    let file = buffered.into_inner().map_err(|e| e.into_error())?;
-    // Data on disk before the rename makes the new name visible.
-    file.sync_all()
+    write_array::<f32, _>(&mut npz, "rest_offsets", "<f4", &[n, 3], &offsets)?;
+    write_array::<str, _>(&mut npz, "source_rig", &unicode_descr(&[source_rig]), &[], [source_rig])?;
+    npz.zip_writer().finish()?.flush()
 }
 
 /// Numpy's dtype for these strings: `<U` sized to the longest, in code points (at least 1, as numpy).
-fn unicode_descr(strings: &[&str]) -> String {
-    let longest = strings.iter().map(|s| s.chars().count()).max().unwrap_or(0).max(1);
+pub fn unicode_descr<S: AsRef<str>>(strings: &[S]) -> String {
+    let longest = strings.iter().map(|s| s.as_ref().chars().count()).max().unwrap_or(0).max(1);
     format!("<U{longest}")
 }
 
-/// Write one member `name.npy` with dtype `descr` and `shape` from `items` in C order.
-fn put<'a, T, W>(
+/// Writes one uncompressed member `name.npy` (as `np.savez` does) with numpy dtype `descr` (e.g.
+/// `<f8`, `<U12`) and `shape` (outermost first, `[]` for a scalar) from `items` in C order. Fails
+/// if `descr` does not parse or the number of items disagrees with the shape.
+pub fn write_array<'a, T, W>(
     npz: &mut NpzWriter<W>,
     name: &str,
     descr: &str,
@@ -452,13 +462,13 @@ mod tests {
         for (name, descr, shape, values) in f64s {
             if descr.ends_with("f4") {
                 let v: Vec<f32> = values.iter().map(|&x| x as f32).collect();
-                put::<f32, _>(&mut npz, name, descr, shape, &v).unwrap();
+                write_array::<f32, _>(&mut npz, name, descr, shape, &v).unwrap();
             } else {
-                put::<f64, _>(&mut npz, name, descr, shape, *values).unwrap();
+                write_array::<f64, _>(&mut npz, name, descr, shape, *values).unwrap();
             }
         }
         for (name, descr, shape, values) in strs {
-            put::<str, _>(&mut npz, name, descr, shape, values.iter().copied()).unwrap();
+            write_array::<str, _>(&mut npz, name, descr, shape, values.iter().copied()).unwrap();
         }
         npz.zip_writer().finish().unwrap();
     }

@@ -19,16 +19,14 @@
 //! The reader accepts any numeric dtype (via [`wbwam_motion::npz::NpzReader`]); the writer uses
 //! `<f8` so a round trip is exact.
 
-use std::fs::{self, File, OpenOptions};
-use std::io::{self, BufWriter, Read, Seek, Write};
+use std::fs;
+use std::io::{self, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use flate2::read::MultiGzDecoder;
 use flate2::write::GzEncoder;
 use npyz::npz::NpzWriter;
-use npyz::{DType, Serialize, WriterBuilder};
-use wbwam_motion::npz::{NpzError, NpzReader};
+use wbwam_motion::npz::{unicode_descr, write_array, write_atomically, NpzError, NpzReader};
 use wbwam_motion::Quat;
 
 /// Columns before the joints in a Unitree CSV row: root position (3) and quaternion x, y, z, w (4).
@@ -419,7 +417,7 @@ pub fn write_unitree_csv(path: impl AsRef<Path>, motion: &JointStateMotion) -> R
         return Err(HumanoidError::MissingRoot { path: path.to_path_buf() });
     };
     let gzip = is_gzip_name(path);
-    write_atomically(path, |file| {
+    let written = write_atomically(path, |file| {
         let out = BufWriter::new(file);
         if gzip {
             let mut gz = GzEncoder::new(out, flate2::Compression::default());
@@ -430,7 +428,8 @@ pub fn write_unitree_csv(path: impl AsRef<Path>, motion: &JointStateMotion) -> R
             write_csv_rows(&mut out, motion, root_pos, root_quat)?;
             out.flush()
         }
-    })
+    });
+    written.map_err(|source| HumanoidError::Io { path: path.to_path_buf(), source })
 }
 
 /// The CSV rows of `motion`: position, quaternion x, y, z, w, joints.
@@ -447,85 +446,27 @@ fn write_csv_rows(out: &mut impl Write, motion: &JointStateMotion, pos: &[[f64; 
     Ok(())
 }
 
-/// Runs `write` on a fresh temp file next to `path`, syncs it and renames it over `path`; on any
-/// failure the temp file is removed and `path` is left as it was.
-fn write_atomically(path: &Path, write: impl FnOnce(&mut File) -> io::Result<()>) -> Result<(), HumanoidError> {
-    let io_err = |source| HumanoidError::Io { path: path.to_path_buf(), source };
-    let file_name =
-        path.file_name().ok_or_else(|| io_err(io::Error::new(io::ErrorKind::InvalidInput, "path has no file name")))?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    // Unique per process and call, so concurrent writers of the same target never share a temp file.
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let tmp = dir.join(format!(
-        ".{}.{}.{}.tmp",
-        file_name.to_string_lossy(),
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let result = OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(&tmp)
-        .and_then(|mut file| {
-            write(&mut file)?;
-            // Data on disk before the rename makes the new name visible.
-            file.sync_all()
-        })
-        .and_then(|()| fs::rename(&tmp, path));
-    if let Err(e) = result {
-        // Best effort: the temp file may not exist if creating it was what failed.
-        let _ = fs::remove_file(&tmp);
-        return Err(io_err(e));
-    }
-    Ok(())
-}
-
 /// Writes `motion` as an npz at `path` (layout in the module doc), atomically, replacing any file.
 /// A motion without a root pose is written without `root_pos` and `root_rot`.
 pub fn write_joint_npz(path: impl AsRef<Path>, motion: &JointStateMotion) -> Result<(), HumanoidError> {
     let path = path.as_ref();
     motion.validate()?;
-    write_atomically(path, |file| {
+    let written = write_atomically(path, |file| {
         let mut npz = NpzWriter::new(BufWriter::new(file));
         let (t, d) = (motion.frames() as u64, motion.dof() as u64);
-        put::<f64, _>(&mut npz, "fps", "<f8", &[], [&motion.fps])?;
-        let longest = motion.joint_names.iter().map(|n| n.chars().count()).max().unwrap_or(0).max(1);
+        write_array::<f64, _>(&mut npz, "fps", "<f8", &[], [&motion.fps])?;
         let names = motion.joint_names.iter().map(String::as_str);
-        put::<str, _>(&mut npz, "joint_names", &format!("<U{longest}"), &[d], names)?;
-        put::<f64, _>(&mut npz, "dof_pos", "<f8", &[t, d], &motion.dof_pos)?;
+        write_array::<str, _>(&mut npz, "joint_names", &unicode_descr(&motion.joint_names), &[d], names)?;
+        write_array::<f64, _>(&mut npz, "dof_pos", "<f8", &[t, d], &motion.dof_pos)?;
         if let (Some(pos), Some(quat)) = (&motion.root_pos, &motion.root_quat) {
-            put::<f64, _>(&mut npz, "root_pos", "<f8", &[t, 3], pos.iter().flatten())?;
+            write_array::<f64, _>(&mut npz, "root_pos", "<f8", &[t, 3], pos.iter().flatten())?;
             // Stored scalar last, as the Unitree CSV.
             let xyzw: Vec<f64> = quat.iter().flat_map(|q| [q.x, q.y, q.z, q.w]).collect();
-            put::<f64, _>(&mut npz, "root_rot", "<f8", &[t, 4], &xyzw)?;
+            write_array::<f64, _>(&mut npz, "root_rot", "<f8", &[t, 4], &xyzw)?;
         }
         npz.zip_writer().finish()?.flush()
-    })
-}
-
-/// Writes one uncompressed member `name.npy` (as `np.savez`) with dtype `descr` and `shape`.
-fn put<'a, T, W>(
-    npz: &mut NpzWriter<W>,
-    name: &str,
-    descr: &str,
-    shape: &[u64],
-    items: impl IntoIterator<Item = &'a T>,
-) -> io::Result<()>
-where
-    T: Serialize + ?Sized + 'a,
-    W: Write + Seek,
-{
-    let ts = descr.parse().map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, format!("{descr}: {e}")))?;
-    let options = npyz::zip::write::FileOptions::default().compression_method(npyz::zip::CompressionMethod::Stored);
-    let mut w = npz.array::<T>(name, options)?.dtype(DType::Plain(ts)).shape(shape).begin_nd()?;
-    for item in items {
-        w.push(item)?;
-    }
-    // Checks that the element count matches the shape.
-    w.finish()
+    });
+    written.map_err(|source| HumanoidError::Io { path: path.to_path_buf(), source })
 }
 
 /// Reads an npz of the layout in the module doc.

@@ -97,7 +97,13 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
         }
     };
     let top = &tops[chosen];
-    b.body_names = top.node.descendants().filter(|n| n.has_tag_name("body")).filter_map(|n| n.attribute("name")).map(String::from).collect();
+    b.body_names = top
+        .node
+        .descendants()
+        .filter(|n| n.has_tag_name("body"))
+        .filter_map(|n| n.attribute("name"))
+        .map(String::from)
+        .collect();
     b.walk_body(top.node, None, top.offset, top.childclass)?;
     let root_name = b.bodies.iter().find(|x| x.parent.is_none()).map(|x| x.name.clone()).unwrap_or_default();
     for (i, t) in tops.iter().enumerate() {
@@ -334,9 +340,10 @@ impl<'x, 'a, 'i> Builder<'x, 'a, 'i> {
                 }
                 // Fixed to the world, not to the robot.
                 "geom" | "site" | "camera" | "light" | "plugin" => {}
-                t if GENERATORS.contains(&t) => {
-                    self.warnings.push(format!("line {}: <{t}> in the worldbody is not part of the robot: skipped", self.xml.line(c)))
-                }
+                t if GENERATORS.contains(&t) => self.warnings.push(format!(
+                    "line {}: <{t}> in the worldbody is not part of the robot: skipped",
+                    self.xml.line(c)
+                )),
                 _ => self.unknown.note(self.xml, c),
             }
         }
@@ -403,12 +410,13 @@ impl<'x, 'a, 'i> Builder<'x, 'a, 'i> {
                     match self.joint_type(c, class) {
                         "free" => free.push(c),
                         "hinge" => hinges.push((c, class)),
-                        t @ ("slide" | "ball") => {
-                            return Err(self.xml.invalid(
-                                c,
-                                format!("joint `{}` is a {t} joint: only hinge joints (and a free root joint) are supported", c.attribute("name").unwrap_or("(unnamed)")),
-                            ))
-                        }
+                        t @ ("slide" | "ball") => return Err(self.xml.invalid(
+                            c,
+                            format!(
+                                "joint `{}` is a {t} joint: only hinge joints (and a free root joint) are supported",
+                                c.attribute("name").unwrap_or("(unnamed)")
+                            ),
+                        )),
                         t => return Err(self.xml.invalid_attr(c, "type", format!("unknown joint type `{t}`"))),
                     }
                 }
@@ -424,7 +432,9 @@ impl<'x, 'a, 'i> Builder<'x, 'a, 'i> {
             }
         }
         if let Some(&(extra, _)) = hinges.get(1) {
-            return Err(self.xml.invalid(extra, format!("body `{name}` has several hinge joints: one per body is supported")));
+            return Err(self
+                .xml
+                .invalid(extra, format!("body `{name}` has several hinge joints: one per body is supported")));
         }
 
         // A fixed-base robot whose top body already moves needs a fixed root to move against.
@@ -462,7 +472,13 @@ impl<'x, 'a, 'i> Builder<'x, 'a, 'i> {
     }
 
     /// Adds the bodies and sites inside `node` (a body or a frame in it) to body `body`.
-    fn children(&mut self, node: Node<'a, 'i>, body: usize, offset: Pose, childclass: &'a str) -> Result<(), ModelError> {
+    fn children(
+        &mut self,
+        node: Node<'a, 'i>,
+        body: usize,
+        offset: Pose,
+        childclass: &'a str,
+    ) -> Result<(), ModelError> {
         let in_frame = node.has_tag_name("frame");
         for c in elements(node) {
             match c.tag_name().name() {
@@ -487,7 +503,13 @@ impl<'x, 'a, 'i> Builder<'x, 'a, 'i> {
     }
 
     /// Reads a hinge joint of body `body`; returns it and its `ref` angle (radians).
-    fn hinge(&mut self, j: Node<'a, 'i>, class: &str, body: usize, body_name: &str) -> Result<(Joint, f64), ModelError> {
+    fn hinge(
+        &mut self,
+        j: Node<'a, 'i>,
+        class: &str,
+        body: usize,
+        body_name: &str,
+    ) -> Result<(Joint, f64), ModelError> {
         let xml = self.xml;
         let d = &self.defaults;
         let vec3 = |attr: &str, default: Vec3| -> Result<Vec3, ModelError> {
@@ -563,10 +585,18 @@ impl<'x, 'a, 'i> Builder<'x, 'a, 'i> {
             self.site_names.insert(unique.clone());
         }
         if self.defaults.find(node, "site", class, "fromto").is_some() {
-            self.warnings.push(format!("line {}: site `{name}`: `fromto` is not supported, `pos` is used", self.xml.line(node)));
+            self.warnings
+                .push(format!("line {}: site `{name}`: `fromto` is not supported, `pos` is used", self.xml.line(node)));
         }
         let pose = compose(offset, self.pose(node, Some(("site", class)))?);
-        self.bodies.push(Body { name: unique, parent: Some(body), pos: pose.pos, quat: pose.quat, joint: None, kind: BodyKind::Site });
+        self.bodies.push(Body {
+            name: unique,
+            parent: Some(body),
+            pos: pose.pos,
+            quat: pose.quat,
+            joint: None,
+            kind: BodyKind::Site,
+        });
         Ok(())
     }
 
@@ -593,7 +623,9 @@ impl<'x, 'a, 'i> Builder<'x, 'a, 'i> {
         let xml = self.xml;
         let given: Vec<&str> = ORIENTATIONS.iter().copied().filter(|a| node.has_attribute(*a)).collect();
         if given.len() > 1 {
-            return Err(xml.invalid(node, format!("several orientations given ({}): MuJoCo allows one", given.join(", "))));
+            return Err(
+                xml.invalid(node, format!("several orientations given ({}): MuJoCo allows one", given.join(", ")))
+            );
         }
         let attr = given[0];
         let degenerate = || xml.invalid_attr(node, attr, "degenerate orientation");
@@ -656,19 +688,27 @@ pub(crate) fn elements<'a, 'i>(node: Node<'a, 'i>) -> impl Iterator<Item = Node<
 }
 
 /// Parses XML text (DTDs allowed: some URDF exporters write one); malformed text is
-/// [`ModelError::Xml`] with the line roxmltree reports.
+/// [`ModelError::Xml`] with the line roxmltree reports, except that a file ending early (which
+/// roxmltree places at 1:1) is reported at its last line.
 pub(crate) fn parse_xml<'i>(text: &'i str, path: &Path) -> Result<Document<'i>, ModelError> {
     let options = roxmltree::ParsingOptions { allow_dtd: true, ..Default::default() };
-    Document::parse_with_options(text, options).map_err(|e| ModelError::Xml {
-        path: path.to_path_buf(),
-        line: e.pos().row,
-        message: e.to_string(),
+    Document::parse_with_options(text, options).map_err(|e| {
+        let (line, message) = match e {
+            roxmltree::Error::UnclosedRootNode | roxmltree::Error::UnexpectedEndOfStream => {
+                let last = u32::try_from(text.lines().count()).unwrap_or(u32::MAX).max(1);
+                (last, format!("{e}: the file ends early (truncated?)"))
+            }
+            _ => (e.pos().row, e.to_string()),
+        };
+        ModelError::Xml { path: path.to_path_buf(), line, message }
     })
 }
 
 /// A parsed document and the path its errors name.
 pub(crate) struct Xml<'a, 'i> {
+    /// The parsed document (for line numbers).
     pub(crate) doc: &'a Document<'i>,
+    /// The path every error names.
     pub(crate) path: &'a Path,
 }
 
@@ -703,11 +743,9 @@ impl Xml<'_, '_> {
         let mut out = [0.0; N];
         let mut n = 0;
         for word in text.split_ascii_whitespace() {
-            let v: f64 = word
-                .parse()
-                .ok()
-                .filter(|v: &f64| v.is_finite())
-                .ok_or_else(|| self.invalid_attr(node, attr, format!("`{word}` in \"{text}\" is not a finite number")))?;
+            let v: f64 = word.parse().ok().filter(|v: &f64| v.is_finite()).ok_or_else(|| {
+                self.invalid_attr(node, attr, format!("`{word}` in \"{text}\" is not a finite number"))
+            })?;
             if n < N {
                 out[n] = v;
             }

@@ -91,6 +91,44 @@ pub fn human_from_canonical(motion: &CanonicalMotion) -> HumanMotion {
     }
 }
 
+/// The height GMR assumes for LAFAN1 performers, metres (its `utils/lafan1.py`).
+pub const LAFAN1_HEIGHT_M: f64 = 1.75;
+
+/// A BVH's own skeleton posed in the robot's world, as GMR's LAFAN1 loader makes it: every joint's
+/// world pose turned by +90 degrees about X (Y up to Z up) and scaled by `meters_per_unit`, plus
+/// `LeftFootMod` / `RightFootMod` (the foot's position with the toe's orientation) when the rig has
+/// `LeftFoot` and `LeftToe`. For GMR's `bvh_lafan1_to_g1.json`, the optional native cross-check.
+pub fn human_from_bvh(bvh: &wbwam_motion::bvh::Bvh, meters_per_unit: f64) -> HumanMotion {
+    let mut names: Vec<String> = bvh.joints.iter().map(|j| j.name.clone()).collect();
+    let mut parents: Vec<i32> = bvh.joints.iter().map(|j| j.parent.map_or(-1, |p| p as i32)).collect();
+    let mods: Vec<(&str, usize, usize)> = ["Left", "Right"]
+        .iter()
+        .filter_map(|side| Some((*side, bvh.joint(&format!("{side}Foot"))?, bvh.joint(&format!("{side}Toe"))?)))
+        .collect();
+    for (side, foot, _) in &mods {
+        names.push(format!("{side}FootMod"));
+        parents.push(bvh.joints[*foot].parent.map_or(-1, |p| p as i32));
+    }
+    let frames = (0..bvh.frames())
+        .map(|t| {
+            let (g, p) = bvh.world(t);
+            let mut out: Vec<Pose> = g
+                .iter()
+                .zip(&p)
+                .map(|(q, x)| Pose {
+                    pos: Y_UP_TO_Z_UP.rotate(wbwam_motion::rotation::scale(*x, meters_per_unit)),
+                    quat: (Y_UP_TO_Z_UP * *q).normalize(),
+                })
+                .collect();
+            for (_, foot, toe) in &mods {
+                out.push(Pose { pos: out[*foot].pos, quat: out[*toe].quat });
+            }
+            out
+        })
+        .collect();
+    HumanMotion { fps: bvh.fps(), names, parents, frames, height: LAFAN1_HEIGHT_M }
+}
+
 /// Which joint ranges the IK solver enforces.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum LimitSet {

@@ -105,9 +105,12 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
             "revolute" | "continuous" => Kind::Hinge,
             "fixed" => Kind::Fixed,
             "floating" => Kind::Floating,
-            "prismatic" | "planar" => {
-                return Err(xml.invalid(j, format!("joint `{name}` is {ty}: only revolute, continuous, fixed and a floating root joint are supported")))
-            }
+            "prismatic" | "planar" => return Err(xml.invalid(
+                j,
+                format!(
+                    "joint `{name}` is {ty}: only revolute, continuous, fixed and a floating root joint are supported"
+                ),
+            )),
             _ => return Err(xml.invalid_attr(j, "type", format!("unknown joint type `{ty}`"))),
         };
         let mut ends = [None, None];
@@ -116,7 +119,8 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
         for e in elements(j) {
             match e.tag_name().name() {
                 end @ ("parent" | "child") => {
-                    let link = e.attribute("link").ok_or_else(|| xml.invalid(e, format!("<{end}> without a `link`")))?;
+                    let link =
+                        e.attribute("link").ok_or_else(|| xml.invalid(e, format!("<{end}> without a `link`")))?;
                     let &k = link_index.get(link).ok_or_else(|| {
                         xml.invalid(e, format!("joint `{name}` names {end} link `{link}`, which is not defined"))
                     })?;
@@ -131,12 +135,14 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
                         quat = Quat::from_euler(EulerOrder([Axis::Z, Axis::Y, Axis::X]), [yaw, pitch, roll]);
                     }
                 }
-                "axis" => {
+                // Exporters write `0 0 0` axes on fixed joints, where the axis means nothing.
+                "axis" if kind == Kind::Hinge => {
                     if e.has_attribute("xyz") {
                         axis = normalized(xml.numbers::<3>(e, "xyz")?)
                             .ok_or_else(|| xml.invalid_attr(e, "xyz", "the joint axis is zero"))?;
                     }
                 }
+                "axis" => {}
                 "limit" => {
                     has_limit = true;
                     let read = |attr: &str| -> Result<f64, ModelError> {
@@ -154,7 +160,8 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
                         range = Some([lo, hi]);
                     }
                 }
-                "mimic" => warnings.push(format!("line {}: joint `{name}` mimics another joint: read as independent", xml.line(e))),
+                "mimic" => warnings
+                    .push(format!("line {}: joint `{name}` mimics another joint: read as independent", xml.line(e))),
                 "dynamics" | "calibration" | "safety_controller" => {}
                 _ => note(e),
             }
@@ -227,7 +234,13 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
         let jt = &joints[k];
         let index = bodies.len();
         let joint = (jt.kind == Kind::Hinge).then(|| {
-            model_joints.push(Joint { name: jt.name.to_string(), body: index, axis: jt.axis, anchor: [0.0; 3], range: jt.range });
+            model_joints.push(Joint {
+                name: jt.name.to_string(),
+                body: index,
+                axis: jt.axis,
+                anchor: [0.0; 3],
+                range: jt.range,
+            });
             model_joints.len() - 1
         });
         bodies.push(Body {

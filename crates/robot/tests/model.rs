@@ -69,8 +69,13 @@ fn quat_diff(a: Quat, b: Quat) -> f64 {
 }
 
 fn random_quat(rng: &mut impl Rng) -> Quat {
-    Quat { w: rng.gen_range(-1.0..1.0), x: rng.gen_range(-1.0..1.0), y: rng.gen_range(-1.0..1.0), z: rng.gen_range(-1.0..1.0) }
-        .normalize()
+    Quat {
+        w: rng.gen_range(-1.0..1.0),
+        x: rng.gen_range(-1.0..1.0),
+        y: rng.gen_range(-1.0..1.0),
+        z: rng.gen_range(-1.0..1.0),
+    }
+    .normalize()
 }
 
 /// A random state: joints uniform within `ranges` (`None`: +-pi), root anywhere near the origin.
@@ -122,7 +127,10 @@ fn vendored_g1_models_load_and_validate() {
         assert_eq!(m.bodies[0].name, "pelvis");
         assert!(m.joints.iter().all(|j| j.range.is_some()), "{}: every G1 joint is limited", m.name);
     }
-    assert_eq!((gmr.name.as_str(), hw.name.as_str(), urdf.name.as_str()), ("g1_mocap", "g1_29dof_rev_1_0", "g1_29dof_rev_1_0"));
+    assert_eq!(
+        (gmr.name.as_str(), hw.name.as_str(), urdf.name.as_str()),
+        ("g1_mocap", "g1_29dof_rev_1_0", "g1_29dof_rev_1_0")
+    );
     assert_eq!(gmr.joint_names(), hw.joint_names());
     assert_eq!(gmr.joint_names(), urdf.joint_names());
     // MJCF root pose is the file's; URDF's root is at the identity.
@@ -134,7 +142,7 @@ fn vendored_g1_models_load_and_validate() {
     // pelvis_contour_link; sites imu_in_pelvis and imu_in_torso (renamed, a body has its name).
     assert_eq!((count(&gmr, BodyKind::Link), count(&gmr, BodyKind::Site)), (38, 2));
     assert_eq!((count(&hw, BodyKind::Link), count(&hw, BodyKind::Site)), (30, 2));
-    assert_eq!((count(&urdf, BodyKind::Link), count(&urdf, BodyKind::Site)), (40, 0));
+    assert_eq!((count(&urdf, BodyKind::Link), count(&urdf, BodyKind::Site)), (39, 0));
     let site = gmr.body_index("imu_in_torso_site").expect("renamed site");
     assert_eq!(gmr.bodies[site].kind, BodyKind::Site);
     assert_eq!(gmr.bodies[gmr.body_index("imu_in_torso").unwrap()].kind, BodyKind::Link);
@@ -204,7 +212,10 @@ fn shared_models_match_joints_json() {
                     _ => (row.get("gmr_ik_range").map(range).unwrap_or(urdf_limit), 1e-4),
                 };
                 let got = j.range.unwrap_or_else(|| panic!("{ctx}: no range"));
-                assert!((got[0] - expected[0]).abs() <= tol && (got[1] - expected[1]).abs() <= tol, "{ctx}: {got:?} vs {expected:?}");
+                assert!(
+                    (got[0] - expected[0]).abs() <= tol && (got[1] - expected[1]).abs() <= tol,
+                    "{ctx}: {got:?} vs {expected:?}"
+                );
             }
         }
     }
@@ -243,26 +254,30 @@ fn compare_fk(a: &RobotModel, b: &RobotModel, seed: u64) -> (f64, f64, usize) {
     (max_pos, max_quat, shared.len())
 }
 
-/// MJCF and URDF of the same robot put every shared body at the same place (within 1e-6 m: the
-/// MJCFs round the URDF's rpy to 6-digit quaternions).
+/// MJCF and URDF of the same robot put every shared body at the same place: within 1e-6 m, except
+/// 2e-6 m for the H1-2, because the MJCFs round the URDF's rpy to 6-digit quaternions (MuJoCo's own
+/// FK of the two H1-2 files differs by 1.2e-6 m at the right wrist, too).
 #[test]
 fn mjcf_and_urdf_give_same_fk() {
     let mut pairs = vec![
-        (vendored("g1_29dof_rev_1_0.xml"), vendored("g1_29dof_rev_1_0.urdf"), 30),
-        (vendored("g1_mocap_29dof.gmr.xml"), vendored("g1_29dof_rev_1_0.urdf"), 36),
+        (vendored("g1_29dof_rev_1_0.xml"), vendored("g1_29dof_rev_1_0.urdf"), 30, 1e-6),
+        (vendored("g1_mocap_29dof.gmr.xml"), vendored("g1_29dof_rev_1_0.urdf"), 35, 1e-6),
     ];
     if let Some(dir) = shared_robots("mjcf_and_urdf_give_same_fk (G1 23-DoF, H1, H1-2)") {
-        pairs.push((dir.join("unitree_g1/g1_23dof_rev_1_0.xml"), dir.join("unitree_g1/g1_23dof_rev_1_0.urdf"), 24));
-        pairs.push((dir.join("unitree_h1/h1.xml"), dir.join("unitree_h1/h1.urdf"), 20));
-        pairs.push((dir.join("unitree_h1_2/h1_2_handless.xml"), dir.join("unitree_h1_2/h1_2_handless.urdf"), 28));
+        let g1 = dir.join("unitree_g1");
+        pairs.push((g1.join("g1_23dof_rev_1_0.xml"), g1.join("g1_23dof_rev_1_0.urdf"), 24, 1e-6));
+        pairs.push((dir.join("unitree_h1/h1.xml"), dir.join("unitree_h1/h1.urdf"), 20, 1e-6));
+        let h1_2 = dir.join("unitree_h1_2");
+        pairs.push((h1_2.join("h1_2_handless.xml"), h1_2.join("h1_2_handless.urdf"), 28, 2e-6));
     }
-    for (seed, (mjcf_path, urdf_path, min_shared)) in pairs.into_iter().enumerate() {
+    for (seed, (mjcf_path, urdf_path, min_shared, tol)) in pairs.into_iter().enumerate() {
         let (a, b) = (load(&mjcf_path), load(&urdf_path));
         let (pos, q, shared) = compare_fk(&a, &b, seed as u64);
-        println!("{} vs {}: {shared} shared bodies, max |dpos| {pos:.3e} m, max |dquat| {q:.3e}", mjcf_path.display(), urdf_path.display());
-        assert!(shared >= min_shared, "{}: only {shared} shared bodies", mjcf_path.display());
-        assert!(pos < 1e-6, "{}: positions differ by {pos:e} m", mjcf_path.display());
-        assert!(q < 1e-5, "{}: orientations differ by {q:e}", mjcf_path.display());
+        let file = mjcf_path.file_name().unwrap().to_string_lossy().into_owned();
+        println!("{file} vs its URDF: {shared} shared bodies, max |dpos| {pos:.3e} m, max |dquat| {q:.3e}");
+        assert!(shared >= min_shared, "{file}: only {shared} shared bodies");
+        assert!(pos < tol, "{file}: positions differ by {pos:e} m");
+        assert!(q < 1e-5, "{file}: orientations differ by {q:e}");
     }
 }
 
@@ -289,20 +304,32 @@ fn fk_matches_mujoco() {
                 (None, true) => {}
                 (Some(got), false) => {
                     let want = range(r);
-                    assert!((got[0] - want[0]).abs() < 1e-12 && (got[1] - want[1]).abs() < 1e-12, "{key} {}: {got:?} vs {want:?}", j.name);
+                    assert!(
+                        (got[0] - want[0]).abs() < 1e-12 && (got[1] - want[1]).abs() < 1e-12,
+                        "{key} {}: {got:?} vs {want:?}",
+                        j.name
+                    );
                 }
                 (got, _) => panic!("{key} {}: range {got:?}, MuJoCo {r}", j.name),
             }
         }
         // Link order is MuJoCo's body order (bodies this loader skips, like a loose top-level body,
         // left out).
-        let ours: Vec<&str> = model.bodies.iter().filter(|b| b.kind == BodyKind::Link).map(|b| b.name.as_str()).collect();
-        let theirs: Vec<&str> = entry["bodies"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).filter(|n| ours.contains(n)).collect();
+        let ours: Vec<&str> =
+            model.bodies.iter().filter(|b| b.kind == BodyKind::Link).map(|b| b.name.as_str()).collect();
+        let theirs: Vec<&str> = entry["bodies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_str().unwrap())
+            .filter(|n| ours.contains(n))
+            .collect();
         assert_eq!(ours, theirs, "{key}: body order");
         let sites = entry["sites"].as_array().unwrap();
         assert_eq!(sites.len(), model.bodies.iter().filter(|b| b.kind == BodyKind::Site).count(), "{key}: sites");
 
-        let adr: Vec<usize> = entry["qpos_address"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
+        let adr: Vec<usize> =
+            entry["qpos_address"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
         let floating = entry["floating"].as_bool().unwrap();
         let (mut max_pos, mut max_quat) = (0.0f64, 0.0f64);
         for config in entry["configs"].as_array().unwrap() {
@@ -317,6 +344,12 @@ fn fk_matches_mujoco() {
                 // MuJoCo welds a URDF's root link to the world at the identity.
                 RobotState { root_pos: [0.0; 3], root_quat: Quat::IDENTITY, q: adr.iter().map(|&a| qpos[a]).collect() }
             };
+            if config["label"] == "zero" && floating {
+                // The zero configuration's root is MuJoCo's qpos0, the root body's own pose.
+                let zero = RobotState::zero(&model);
+                max_pos = max_pos.max(dist(zero.root_pos, state.root_pos));
+                max_quat = max_quat.max(quat_diff(zero.root_quat, state.root_quat));
+            }
             let poses = fk(&model, &state);
             let mut checked = 0;
             for (name, xpos) in config["xpos"].as_object().unwrap() {
@@ -380,7 +413,10 @@ fn check_jacobian(model: &RobotModel, state: &RobotState, body: usize, local: Ve
 fn jacobian_matches_finite_differences() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let cases = [
-        (load(&vendored("g1_mocap_29dof.gmr.xml")), vec!["left_toe_link", "right_rubber_hand", "head_mocap", "imu_in_pelvis", "torso_link"]),
+        (
+            load(&vendored("g1_mocap_29dof.gmr.xml")),
+            vec!["left_toe_link", "right_rubber_hand", "head_mocap", "imu_in_pelvis", "torso_link"],
+        ),
         (load(&fixture("mjcf_features.xml")), vec!["hand", "palm", "foot", "lower"]),
         (load(&vendored("g1_29dof_rev_1_0.urdf")), vec!["left_rubber_hand", "right_ankle_roll_link"]),
     ];
@@ -416,7 +452,11 @@ fn mjcf_angle_unit_and_limits() {
     assert!((lo + std::f64::consts::FRAC_PI_2).abs() < 1e-15 && (hi - std::f64::consts::FRAC_PI_4).abs() < 1e-15);
     assert_eq!(parse(text("<compiler angle=\"radian\"/>", "range=\"-1 2\"")).joints[0].range, Some([-1.0, 2.0]));
     assert_eq!(parse(text("<compiler autolimits=\"false\"/>", "range=\"-1 2\"")).joints[0].range, None);
-    assert_eq!(parse(text("<compiler angle=\"radian\" autolimits=\"false\"/>", "range=\"-1 2\" limited=\"true\"")).joints[0].range, Some([-1.0, 2.0]));
+    assert_eq!(
+        parse(text("<compiler angle=\"radian\" autolimits=\"false\"/>", "range=\"-1 2\" limited=\"true\"")).joints[0]
+            .range,
+        Some([-1.0, 2.0])
+    );
     assert_eq!(parse(text("", "range=\"-1 2\" limited=\"false\"")).joints[0].range, None);
     // A fixed-base robot whose top body has a hinge gets a fixed `world` root to move against.
     let m = parse(text("", "axis=\"0 0 3\""));
@@ -451,7 +491,8 @@ fn expect_error(name: &str, text: &str, line: u32, needles: &[&str]) -> ModelErr
     err
 }
 
-const GOOD_MJCF_HEAD: &str = "<mujoco model=\"m\">\n<compiler angle=\"radian\"/>\n<worldbody>\n<body name=\"pelvis\">\n<freejoint/>\n";
+const GOOD_MJCF_HEAD: &str =
+    "<mujoco model=\"m\">\n<compiler angle=\"radian\"/>\n<worldbody>\n<body name=\"pelvis\">\n<freejoint/>\n";
 
 #[test]
 fn not_xml_is_an_xml_error() {
@@ -501,12 +542,37 @@ fn urdf_joint_to_missing_link() {
 fn structural_errors_name_the_line() {
     let mj = |body: &str| format!("{GOOD_MJCF_HEAD}{body}</body>\n</worldbody>\n</mujoco>\n");
     expect_error("r.xml", &mj("<body name=\"a\">\n<freejoint/>\n</body>\n"), 7, &["free joint", "`a`", "not the root"]);
-    expect_error("r.xml", &mj("<body name=\"a\">\n<joint name=\"j1\"/>\n<joint name=\"j2\"/>\n</body>\n"), 8, &["several hinge joints"]);
-    expect_error("r.xml", &mj("<body name=\"a\" quat=\"1 0 0 0\"\n euler=\"0 0 1\">\n</body>\n"), 6, &["several orientations"]);
-    expect_error("r.xml", &mj("<body name=\"a\">\n<joint name=\"j\" class=\"nope\"/>\n</body>\n"), 7, &["no default class `nope`"]);
-    expect_error("r.xml", &mj("<body name=\"a\">\n<joint name=\"j\" axis=\"0 0 0\"/>\n</body>\n"), 7, &["axis is zero"]);
+    expect_error(
+        "r.xml",
+        &mj("<body name=\"a\">\n<joint name=\"j1\"/>\n<joint name=\"j2\"/>\n</body>\n"),
+        8,
+        &["several hinge joints"],
+    );
+    expect_error(
+        "r.xml",
+        &mj("<body name=\"a\" quat=\"1 0 0 0\"\n euler=\"0 0 1\">\n</body>\n"),
+        6,
+        &["several orientations"],
+    );
+    expect_error(
+        "r.xml",
+        &mj("<body name=\"a\">\n<joint name=\"j\" class=\"nope\"/>\n</body>\n"),
+        7,
+        &["no default class `nope`"],
+    );
+    expect_error(
+        "r.xml",
+        &mj("<body name=\"a\">\n<joint name=\"j\" axis=\"0 0 0\"/>\n</body>\n"),
+        7,
+        &["axis is zero"],
+    );
     expect_error("r.xml", &mj("<body name=\"a\">\n<joint name=\"j\" range=\"2 1\"/>\n</body>\n"), 7, &["empty"]);
-    expect_error("r.xml", &mj("<body name=\"a\">\n<composite type=\"grid\"/>\n</body>\n"), 7, &["composite", "not supported"]);
+    expect_error(
+        "r.xml",
+        &mj("<body name=\"a\">\n<composite type=\"grid\"/>\n</body>\n"),
+        7,
+        &["composite", "not supported"],
+    );
     expect_error("r.xml", "<mujoco>\n<include file=\"other.xml\"/>\n</mujoco>", 2, &["include"]);
     expect_error("r.xml", "<robot>\n</robot>", 1, &["expected <mujoco>"]);
     expect_error(
@@ -530,7 +596,11 @@ fn unknown_elements_warn_but_load() {
     let m = result.expect("unknown elements are not errors");
     assert_eq!(m.dof(), 1);
     assert_eq!(m.warnings.len(), 3, "{:?}", m.warnings);
-    assert!(m.warnings.iter().any(|w| w.contains("<gizmo>") && w.contains("line 6") && w.contains("2 in the file")), "{:?}", m.warnings);
+    assert!(
+        m.warnings.iter().any(|w| w.contains("<gizmo>") && w.contains("line 6") && w.contains("2 in the file")),
+        "{:?}",
+        m.warnings
+    );
     assert!(m.warnings.iter().any(|w| w.contains("<sprocket>")), "{:?}", m.warnings);
     assert!(m.warnings.iter().any(|w| w.contains("<weather>")), "{:?}", m.warnings);
 
