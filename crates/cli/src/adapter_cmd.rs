@@ -18,6 +18,40 @@ use wbwam_robot::retarget::canonical_root_from_robot;
 /// The `wbwam adapter` subcommands.
 #[derive(clap::Subcommand)]
 pub enum AdapterCmd {
+    /// The external check: G_e on a robot clip against the motion library's canonicalization of
+    /// the human capture of the same clip (frame for frame), MPJRE in degrees.
+    Check {
+        /// Checkpoint directory (RUN/checkpoint).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The robot clip (Unitree CSV, joint npz).
+        #[arg(long)]
+        robot_motion: PathBuf,
+        /// Frame rate of a CSV robot clip.
+        #[arg(long, default_value_t = 30.0)]
+        fps: f64,
+        /// The human capture of the same clip (any file the motion library reads).
+        #[arg(long)]
+        human: PathBuf,
+        #[command(flatten)]
+        rig: crate::RigArgs,
+    },
+    /// Make training pairs: retarget every human sequence of a corpus onto the robot (GMR-style
+    /// IK, canonical path) and store (joint state, 63-D) per frame, split as the corpus is.
+    Pairs {
+        /// Corpus built by `wbwam corpus build`.
+        #[arg(long)]
+        corpus: PathBuf,
+        /// Robot (built in: g1).
+        #[arg(long, default_value = "g1")]
+        robot: String,
+        /// Corpus sources to leave out (default: lafan1, kept for the external check).
+        #[arg(long, value_delimiter = ',', default_value = "lafan1")]
+        exclude: Vec<String>,
+        /// Output pair store.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Train G_e on a pair store; writes OUT/metrics.jsonl and OUT/checkpoint.
     Train {
         /// Robot the pairs are for (must match the store's pairs.json).
@@ -86,6 +120,8 @@ pub enum AdapterCmd {
 /// Runs a `wbwam adapter` subcommand.
 pub fn run(cmd: AdapterCmd) -> Result<()> {
     match cmd {
+        AdapterCmd::Check { checkpoint, robot_motion, fps, human, rig } => check_cmd(&checkpoint, &robot_motion, fps, &human, &rig),
+        AdapterCmd::Pairs { corpus, robot, exclude, out } => pairs_cmd(&corpus, &robot, &exclude, &out),
         AdapterCmd::Train { robot, pairs, out, steps, batch, lr, seed, eval_every } => {
             let config = TrainConfig { steps, batch, lr, seed, eval_every, ..TrainConfig::default() };
             train_cmd(&robot, &pairs, &out, &config)
@@ -209,5 +245,100 @@ fn apply_cmd(ck_dir: &Path, input: &Path, out: &Path, fps: f64, episode: usize) 
     let canonical = CanonicalMotion { fps: motion.fps, poses, root_orient, trans };
     wbwam_motion::npz::write_canonical_npz(out, &canonical, &format!("G_e adapter ({})", ck.config.robot)).with_context(|| format!("writing {}", out.display()))?;
     println!("{}: {frames} frames at {} fps -> {} ({root_note})", input.display(), motion.fps, out.display());
+    Ok(())
+}
+
+fn pairs_cmd(corpus_dir: &Path, robot: &str, exclude: &[String], out: &Path) -> Result<()> {
+    let corpus = wbwam_corpus::store::Corpus::open(corpus_dir).with_context(|| format!("opening corpus {}", corpus_dir.display()))?;
+    let spec = RobotSpec::builtin(robot)?;
+    let n = corpus.sequences().iter().filter(|s| !exclude.contains(&s.source)).count();
+    let bar = ProgressBar::new(n as u64);
+    bar.set_style(ProgressStyle::with_template("retargeting {bar:40} {pos}/{len} sequences {elapsed} (eta {eta})").expect("valid template"));
+    let start = std::time::Instant::now();
+    let made = wbwam_adapter::make::pairs_from_corpus(&corpus, &spec, Default::default(), exclude, &|| bar.inc(1));
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    let mut sequences = Vec::new();
+    let (mut frames, mut err_cm, mut violations, mut lifted, mut low) = (0usize, 0.0, 0usize, 0usize, f64::INFINITY);
+    for m in made {
+        match m.pairs {
+            Ok(p) => {
+                if let Some(r) = &m.report {
+                    frames += r.frames;
+                    err_cm += r.mean_position_error_cm * r.frames as f64;
+                    violations += r.limit_violations;
+                    lifted += r.lifted_frames;
+                    low = low.min(r.min_sole_height_m);
+                }
+                sequences.push(p);
+            }
+            Err(e) => eprintln!("skipped: {e}"),
+        }
+    }
+    let names = spec.model.joint_names();
+    let summary = wbwam_adapter::pairs::write_pairs(out, &spec.name, &names, sequences)?;
+    println!(
+        "{} sequences, {frames} frames retargeted onto {} in {secs:.1} s ({:.0} frames/s on {} threads) -> {}",
+        n,
+        spec.name,
+        frames as f64 / secs,
+        rayon::current_num_threads(),
+        out.display()
+    );
+    println!(
+        "  body position error {:.1} cm (frame-weighted); limit violations {violations}; lowest sole {low:.3} m; {lifted} frames lifted off the ground",
+        err_cm / frames.max(1) as f64
+    );
+    println!("  {summary:?}");
+    Ok(())
+}
+
+fn check_cmd(ck_dir: &Path, robot_motion: &Path, fps: f64, human: &Path, rig: &crate::RigArgs) -> Result<()> {
+    let ck = load_checkpoint(ck_dir)?;
+    let motion = read_motion(robot_motion, ck.joint_names(), fps, 0).with_context(|| format!("reading robot motion {}", robot_motion.display()))?;
+    if (motion.fps - wbwam_motion::CANONICAL_FPS).abs() > 1e-9 {
+        anyhow::bail!("{}: the check compares frame for frame at 30 fps, this clip is {} fps", robot_motion.display(), motion.fps);
+    }
+    let dof: Vec<f32> = motion.dof_pos.iter().map(|&v| v as f32).collect();
+    let pred = ck.apply_named(&motion.joint_names, &dof)?;
+    let loaded = crate::load_any(human, rig, wbwam_motion::CANONICAL_FPS).with_context(|| format!("reading {}", human.display()))?;
+    // The canonical human starts after its dropped leading frames; robot row i is source frame i.
+    let skip = loaded.dropped_leading;
+    let n = loaded.motion.frames().min((pred.len() / POSE_DIM).saturating_sub(skip));
+    let truth = &loaded.motion.poses[..n * POSE_DIM];
+    let pred = &pred[skip * POSE_DIM..(skip + n) * POSE_DIM];
+    let lacking = wbwam_adapter::joints::lacking_joints(&ck.config.robot);
+    let names = wbwam_adapter::joints::pose_joint_names();
+    let per_joint: Vec<f64> = (0..names.len())
+        .map(|j| {
+            let (a, b): (Vec<f32>, Vec<f32>) =
+                (0..n).map(|t| (&pred[t * POSE_DIM + 3 * j..t * POSE_DIM + 3 * j + 3], &truth[t * POSE_DIM + 3 * j..t * POSE_DIM + 3 * j + 3])).fold((Vec::new(), Vec::new()), |(mut a, mut b), (x, y)| {
+                    a.extend_from_slice(x);
+                    b.extend_from_slice(y);
+                    (a, b)
+                });
+            wbwam_motion::mpjre_degrees(&a, &b)
+        })
+        .collect();
+    let expressed: Vec<f64> = names.iter().zip(&per_joint).filter(|(nm, _)| !lacking.iter().any(|l| l == *nm)).map(|(_, v)| *v).collect();
+    println!("{} (G_e) against {} ({} frames from source frame {skip}):", robot_motion.display(), human.display(), n);
+    println!("  MPJRE all 21 joints {:.2} deg; the {} the robot expresses {:.2} deg", wbwam_motion::mpjre_degrees(pred, truth), expressed.len(), expressed.iter().sum::<f64>() / expressed.len().max(1) as f64);
+    // The same human clip retargeted by wbwam itself, then G_e: separates the adapter's error from
+    // the difference between Unitree's retarget and ours.
+    if let Ok(spec) = RobotSpec::builtin(&ck.config.robot) {
+        let (ours, dropped) = crate::retarget_cmd::retarget_file(human, &spec, Default::default(), rig, false)?;
+        let dof: Vec<f32> = ours.states.iter().flat_map(|s| s.q.iter().map(|&q| q as f32)).collect();
+        let names: Vec<&str> = spec.model.joint_names();
+        let own = ck.apply_named(&names, &dof)?;
+        let m = (own.len() / POSE_DIM).min(loaded.motion.frames());
+        debug_assert_eq!(dropped, skip);
+        println!(
+            "  for comparison, G_e on wbwam's own retarget of the human clip: {:.2} deg (all 21 joints)",
+            wbwam_motion::mpjre_degrees(&own[..m * POSE_DIM], &loaded.motion.poses[..m * POSE_DIM])
+        );
+    }
+    for (nm, v) in names.iter().zip(&per_joint) {
+        println!("  {:<15} {:>6.2}{}", nm, v, if lacking.iter().any(|l| l == nm) { "  (robot lacks it)" } else { "" });
+    }
     Ok(())
 }

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use wbwam_corpus::build::{build, ShardSpec};
+use wbwam_corpus::build::{build, build_with_adapters, ShardSpec};
 use wbwam_corpus::config::{CorpusConfig, Filters, SourceConfig};
 use wbwam_corpus::report::StatsTable;
 use wbwam_corpus::store::{merge_corpora, Corpus};
@@ -18,6 +18,7 @@ use wbwam_motion::source::{BvhSource, MotionSource, SmplSource};
 use wbwam_viz::{canonical_track, render_filmstrip, save_png, FilmstripOptions, Track, View};
 
 mod adapter_cmd;
+mod humanoid_adapter;
 mod retarget_cmd;
 mod robot_preview;
 mod robot_cmd;
@@ -231,10 +232,28 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_chain(&e));
             ExitCode::FAILURE
         }
     }
+}
+
+/// The error and its causes joined by ": ", leaving out a cause its parent's message already ends
+/// with (library errors such as `{path}: {source}` print their source themselves).
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    let mut last = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if !last.ends_with(&text) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&text);
+        }
+        last = text;
+    }
+    out
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -314,7 +333,7 @@ fn progress_bar(what: &str) -> ProgressBar {
 
 fn build_corpus(cfg: &CorpusConfig, config_path: &Path, out: &Path, shard: Option<ShardSpec>) -> Result<()> {
     let bar = progress_bar("canonicalizing");
-    let summary = build(cfg, config_path, out, shard, &|done, total| {
+    let summary = build_with_adapters(cfg, config_path, out, shard, Some(&humanoid_adapter::load), &|done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })

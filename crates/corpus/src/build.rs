@@ -1,6 +1,10 @@
 //! Building a corpus from a config: list files, load and canonicalize them in parallel, filter,
 //! attach texts and capture ids, and write the store. A corrupt file becomes a rejection, never a
 //! failed build.
+//!
+//! Humanoid sources need their adapters: [`build_with_adapters`] and [`load_all_with_adapters`]
+//! take the [`AdapterLoader`] that resolves them; [`build`] and [`load_all`] pass none, which is
+//! fine for configs without humanoid sources.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -12,8 +16,9 @@ use wbwam_motion::smpl::SmplOptions;
 use wbwam_motion::source::{BvhSource, MotionSource, SmplSource};
 use wbwam_motion::CANONICAL_FPS;
 
-use crate::config::{CaptureRule, ConfigError, CorpusConfig, Format, SourceConfig, TextSource};
+use crate::config::{CaptureRule, ConfigError, CorpusConfig, Format, JointLayout, SourceConfig, TextSource};
 use crate::filters::{apply, Rejection};
+use crate::humanoid::{lerobot_inputs, lerobot_root, AdapterLoader, HumanoidSource};
 use crate::store::{write_corpus, CorpusMeta, CorpusSummary, SequenceRecord, StoreError};
 
 /// A build problem that stops the build (bad config, unwritable output). Bad input files do not.
@@ -28,6 +33,9 @@ pub enum BuildError {
     /// A rig or mapping named in the config is unknown or invalid.
     #[error("source `{source_name}`: {message}")]
     Rig { source_name: String, message: String },
+    /// A humanoid source cannot be set up: unknown robot, no adapter loader, a bad checkpoint.
+    #[error("source `{source_name}`: {message}")]
+    Humanoid { source_name: String, message: String },
     /// A text table could not be read.
     #[error("{path}: {message}")]
     Text { path: PathBuf, message: String },
@@ -60,7 +68,9 @@ pub struct ShardSpec {
     pub count: usize,
 }
 
-/// The files of every source, sorted, paired with their source index.
+/// The files of every source, sorted, paired with their source index. For a LeRobot source the
+/// globs match dataset roots and the files are their episodes on disk (a root that cannot be
+/// listed stays as itself, to be reported as a rejection).
 pub fn list_files(config: &CorpusConfig) -> Result<Vec<(usize, PathBuf)>, BuildError> {
     let mut out = Vec::new();
     for (si, s) in config.sources.iter().enumerate() {
@@ -71,13 +81,36 @@ pub fn list_files(config: &CorpusConfig) -> Result<Vec<(usize, PathBuf)>, BuildE
                 pattern: pattern.clone(),
                 message: e.to_string(),
             })?;
-            files.extend(paths.filter_map(Result::ok).filter(|p| p.is_file()));
+            for p in paths.filter_map(Result::ok) {
+                if is_lerobot(s) {
+                    if p.is_dir() {
+                        files.extend(lerobot_inputs(&p));
+                    }
+                } else if p.is_file() {
+                    files.push(p);
+                }
+            }
         }
         files.sort();
         files.dedup();
         out.extend(files.into_iter().map(|f| (si, f)));
     }
     Ok(out)
+}
+
+fn is_lerobot(s: &SourceConfig) -> bool {
+    s.format == Format::Humanoid && s.layout == Some(JointLayout::Lerobot)
+}
+
+/// The name of a file's sequence in ids, capture ids and text tables: the file stem, and for a
+/// LeRobot episode `<dataset folder>/<episode stem>` (every dataset has an `episode_000000`).
+fn sequence_stem(s: &SourceConfig, path: &Path) -> String {
+    let stem = file_stem(path);
+    let dataset = if is_lerobot(s) { lerobot_root(path).and_then(Path::file_name) } else { None };
+    match dataset {
+        Some(dataset) => format!("{}/{stem}", dataset.to_string_lossy()),
+        None => stem,
+    }
 }
 
 fn file_stem(path: &Path) -> String {
@@ -130,13 +163,12 @@ impl Texts {
         Ok(Texts { table })
     }
 
-    fn for_file(&self, s: &SourceConfig, path: &Path) -> Vec<String> {
-        let stem = file_stem(path);
+    fn for_sequence(&self, s: &SourceConfig, stem: &str) -> Vec<String> {
         match s.text {
             TextSource::None => vec![],
-            TextSource::Cmu => cmu_trial(&stem).and_then(|id| self.table.get(&id).cloned()).unwrap_or_default(),
-            TextSource::Tsv => self.table.get(&stem).cloned().unwrap_or_default(),
-            TextSource::Bandai => bandai_text(&stem).into_iter().collect(),
+            TextSource::Cmu => cmu_trial(stem).and_then(|id| self.table.get(&id).cloned()).unwrap_or_default(),
+            TextSource::Tsv => self.table.get(stem).cloned().unwrap_or_default(),
+            TextSource::Bandai => bandai_text(stem).into_iter().collect(),
             TextSource::Humanml3d => s
                 .text_path
                 .as_ref()
@@ -156,20 +188,38 @@ pub fn bandai_text(stem: &str) -> Option<String> {
     Some(format!("{}, {} style", parts[1].replace('-', " "), parts[2].replace('-', " ")))
 }
 
-fn capture_id(s: &SourceConfig, path: &Path) -> String {
-    let stem = file_stem(path);
-    match s.capture {
-        CaptureRule::CmuTrial => match cmu_trial(&stem) {
+fn capture_id(s: &SourceConfig, stem: &str) -> String {
+    match s.capture_rule() {
+        CaptureRule::CmuTrial => match cmu_trial(stem) {
             Some(id) => format!("cmu:{id}"),
             None => format!("{}:{stem}", s.name),
         },
         CaptureRule::File => format!("{}:{stem}", s.name),
+        CaptureRule::Stem => stem.to_string(),
     }
 }
 
-fn make_source(s: &SourceConfig) -> Result<Box<dyn MotionSource>, BuildError> {
+/// How one source's files are loaded.
+enum Loader {
+    /// A motion file format of the motion library.
+    Motion(Box<dyn MotionSource>),
+    /// Robot joint states through an adapter.
+    Humanoid(HumanoidSource),
+}
+
+impl Loader {
+    /// Load and canonicalize `path` at 30 fps, or the rejection.
+    fn load(&self, path: &Path) -> Result<wbwam_motion::source::Loaded, Rejection> {
+        match self {
+            Loader::Motion(m) => m.load(path, CANONICAL_FPS).map_err(|e| Rejection::Unreadable { error: e.to_string() }),
+            Loader::Humanoid(h) => h.load(path),
+        }
+    }
+}
+
+fn make_source(s: &SourceConfig, adapters: Option<AdapterLoader<'_>>) -> Result<Loader, BuildError> {
     let rig_err = |message: String| BuildError::Rig { source_name: s.name.clone(), message };
-    Ok(match s.format {
+    Ok(Loader::Motion(match s.format {
         Format::Bvh => {
             let profile = match (&s.rig, &s.mapping) {
                 (Some(r), _) => Some(RigProfile::by_name(r).ok_or_else(|| {
@@ -182,11 +232,17 @@ fn make_source(s: &SourceConfig) -> Result<Box<dyn MotionSource>, BuildError> {
             Box::new(BvhSource { profile, fps_override: s.fps })
         }
         Format::Smpl => Box::new(SmplSource { options: SmplOptions { fps: s.fps, up: None } }),
-    })
+        Format::Humanoid => {
+            let source = HumanoidSource::new(s, adapters)
+                .map_err(|message| BuildError::Humanoid { source_name: s.name.clone(), message })?;
+            return Ok(Loader::Humanoid(source));
+        }
+    }))
 }
 
-/// One file's outcome: its kept pieces, its rejections and the leading frames dropped, or the error.
-type FileOutcome = (usize, PathBuf, Result<(Vec<SequenceRecord>, Vec<Rejection>, usize), String>);
+/// One file's outcome: its kept pieces, its rejections and the leading frames dropped, or the
+/// rejection of the whole file.
+type FileOutcome = (usize, PathBuf, Result<(Vec<SequenceRecord>, Vec<Rejection>, usize), Rejection>);
 
 /// The outcome of loading the files of a build (before writing).
 pub struct Loaded {
@@ -207,10 +263,22 @@ pub struct SourceCounts {
     pub dropped_leading_frames: u64,
 }
 
-/// Load, canonicalize and filter every file of `config` (or of one part of it).
+/// Load, canonicalize and filter every file of `config` (or of one part of it); a config with
+/// humanoid sources needs [`load_all_with_adapters`].
 pub fn load_all(
     config: &CorpusConfig,
     shard: Option<ShardSpec>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Loaded, BuildError> {
+    load_all_with_adapters(config, shard, None, progress)
+}
+
+/// [`load_all`] with `adapters` resolving the humanoid sources' `adapter` paths. A humanoid source
+/// without a loader, or whose adapter does not load, fails the build before any file is read.
+pub fn load_all_with_adapters(
+    config: &CorpusConfig,
+    shard: Option<ShardSpec>,
+    adapters: Option<AdapterLoader<'_>>,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Loaded, BuildError> {
     let mut files = list_files(config)?;
@@ -220,7 +288,7 @@ pub fn load_all(
         }
         files = files.into_iter().enumerate().filter(|(k, _)| k % count == index).map(|(_, f)| f).collect();
     }
-    let sources: Vec<Box<dyn MotionSource>> = config.sources.iter().map(make_source).collect::<Result<_, _>>()?;
+    let sources: Vec<Loader> = config.sources.iter().map(|s| make_source(s, adapters)).collect::<Result<_, _>>()?;
     let texts: Vec<Texts> = config.sources.iter().map(Texts::load).collect::<Result<_, _>>()?;
     let total = files.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
@@ -228,11 +296,11 @@ pub fn load_all(
         .par_iter()
         .map(|(si, path)| {
             let s = &config.sources[*si];
-            let out = sources[*si].load(path, CANONICAL_FPS).map_err(|e| e.to_string()).map(|loaded| {
+            let out = sources[*si].load(path).map(|loaded| {
                 let (pieces, rejections) = apply(&loaded.motion, loaded.raw_max_abs_axis_angle, &config.filters);
                 let whole = pieces.len() == 1 && pieces[0].len() == loaded.motion.frames();
                 let file = path.to_string_lossy().into_owned();
-                let stem = file_stem(path);
+                let stem = sequence_stem(s, path);
                 let records = pieces
                     .iter()
                     .enumerate()
@@ -240,8 +308,8 @@ pub fn load_all(
                         id: if whole { format!("{}/{stem}", s.name) } else { format!("{}/{stem}#{k}", s.name) },
                         source: s.name.clone(),
                         file: file.clone(),
-                        capture: capture_id(s, path),
-                        texts: texts[*si].for_file(s, path),
+                        capture: capture_id(s, &stem),
+                        texts: texts[*si].for_sequence(s, &stem),
                         weight: s.weight,
                         motion: loaded.motion.slice(r.clone()),
                     })
@@ -267,13 +335,14 @@ pub fn load_all(
                 loaded.records.extend(records);
                 loaded.rejections.extend(rejections.into_iter().map(|rejection| RejectionEntry { source: name.clone(), file: file.clone(), rejection }));
             }
-            Err(error) => loaded.rejections.push(RejectionEntry { source: name, file, rejection: Rejection::Unreadable { error } }),
+            Err(rejection) => loaded.rejections.push(RejectionEntry { source: name, file, rejection }),
         }
     }
     Ok(loaded)
 }
 
-/// Build a corpus (or one part of it) into `out`.
+/// Build a corpus (or one part of it) into `out`; a config with humanoid sources needs
+/// [`build_with_adapters`].
 pub fn build(
     config: &CorpusConfig,
     config_path: &Path,
@@ -281,7 +350,20 @@ pub fn build(
     shard: Option<ShardSpec>,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<CorpusSummary, BuildError> {
-    let loaded = load_all(config, shard, progress)?;
+    build_with_adapters(config, config_path, out, shard, None, progress)
+}
+
+/// [`build`] with `adapters` resolving the humanoid sources' `adapter` paths (see
+/// [`load_all_with_adapters`]).
+pub fn build_with_adapters(
+    config: &CorpusConfig,
+    config_path: &Path,
+    out: &Path,
+    shard: Option<ShardSpec>,
+    adapters: Option<AdapterLoader<'_>>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<CorpusSummary, BuildError> {
+    let loaded = load_all_with_adapters(config, shard, adapters, progress)?;
     let mut sources = serde_json::Map::new();
     for (name, counts) in &loaded.sources {
         let cfg = config.sources.iter().find(|s| &s.name == name);

@@ -11,7 +11,7 @@
 //! [[source]]
 //! name = "cmu-mb31"
 //! paths = ["cmu/mb31/*.bvh.gz"]   # globs, relative to the config file (or `root`)
-//! format = "bvh"                  # "bvh" or "smpl"
+//! format = "bvh"                  # "bvh", "smpl" or "humanoid" (below)
 //! rig = "cmu-mb31"                # or mapping = "my-rig.toml"; absent: auto-detect
 //! fps = 120                       # optional override of the file's rate
 //! text = "cmu"                    # "cmu", "bandai", "humanml3d", "tsv" or "none"
@@ -159,7 +159,10 @@ pub struct SourceConfig {
     pub format: Format,
     /// Built-in rig profile name (BVH).
     pub rig: Option<String>,
-    /// Built-in robot name (humanoid).
+    /// User mapping TOML (BVH).
+    pub mapping: Option<PathBuf>,
+    /// Built-in robot name (humanoid). The humanoid fields are not serialized when absent, which
+    /// keeps them out of the stored config of every other source.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robot: Option<String>,
     /// Joint-state file layout (humanoid).
@@ -168,9 +171,7 @@ pub struct SourceConfig {
     /// Adapter checkpoint (humanoid), resolved against the config file's folder.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub adapter: Option<PathBuf>,
-    /// User mapping TOML (BVH).
-    pub mapping: Option<PathBuf>,
-    /// Frame-rate override.
+    /// Frame-rate override; for `layout = "unitree-csv"` the files' rate, which is required.
     pub fps: Option<f64>,
     /// Where the texts come from.
     #[serde(default)]

@@ -187,6 +187,8 @@ impl IkSolver {
         }
         self.solve_with_limits(state);
         state.integrate(&self.dq);
+        // `q + (bound - q)` can land one ulp outside the bound: clamp so the limits hold exactly.
+        self.clamp(state);
         err2.sqrt()
     }
 

@@ -6,14 +6,17 @@
 //! `euler`, `xyaxes`, `zaxis`, `<frame>` (its pose is folded into the bodies and sites inside it),
 //! hinge `<joint>`s (`axis`, `pos` as the anchor, `range`/`limited`, `ref` folded into the body pose so
 //! that joint angle 0 is MuJoCo's `qpos = 0`), a `<freejoint>` (or `type="free"`) on the root, and
-//! named `<site>`s, which become [`BodyKind::Site`] children of their body.
+//! named `<site>`s, which become [`BodyKind::Site`] children of their body. The robot is the first
+//! top-level body with a free joint (or the only top-level body); other top-level bodies are skipped
+//! with a warning. A fixed-base robot whose top body has a hinge gets a fixed `world` root body.
 //!
 //! Refused with [`ModelError::Invalid`] naming the line: slide and ball joints, more than one hinge per
 //! body, free joints below the root, `<include>`, and elements that generate bodies (`composite`,
 //! `flexcomp`, `replicate`, `attach`). Geometry, inertia, actuators, sensors, assets and the other
 //! standard elements are ignored silently; an element this loader does not know at all is ignored
-//! with one warning per element name. Sites share MuJoCo's namespace with nothing, but here bodies and
-//! sites share one: a site named like a body is renamed `<name>_site`, with a warning.
+//! with one warning per element name. MuJoCo keeps body and site names apart; here they share one
+//! namespace, so a site named like a body is renamed `<name>_site`, with a warning (the GMR G1 has a
+//! site and a body both named `imu_in_torso`).
 //!
 //! The shared XML helpers at the bottom are used by the URDF loader too.
 
@@ -42,7 +45,7 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
     if root.tag_name().name() != "mujoco" {
         return Err(xml.invalid(root, format!("the root element is <{}>, expected <mujoco>", root.tag_name().name())));
     }
-    let mut warnings = Unknown::default();
+    let mut unknown = Unknown::default();
     let mut compiler = Compiler::default();
     let mut defaults = Defaults::default();
     let mut worldbodies = Vec::new();
@@ -54,7 +57,7 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
             "include" => return Err(xml.invalid(c, "<include> is not supported: inline the included file")),
             "option" | "size" | "visual" | "statistic" | "extension" | "custom" | "asset" | "contact" | "equality"
             | "tendon" | "actuator" | "sensor" | "keyframe" | "deformable" => {}
-            _ => warnings.note(&xml, c),
+            _ => unknown.note(&xml, c),
         }
     }
     defaults.ensure_main();
@@ -69,7 +72,7 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
         bodies: Vec::new(),
         joints: Vec::new(),
         warnings: Vec::new(),
-        unknown: warnings,
+        unknown,
         body_names: HashSet::new(),
         site_names: HashSet::new(),
         joint_names: HashSet::new(),
@@ -105,7 +108,7 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
         .map(String::from)
         .collect();
     b.walk_body(top.node, None, top.offset, top.childclass)?;
-    let root_name = b.bodies.iter().find(|x| x.parent.is_none()).map(|x| x.name.clone()).unwrap_or_default();
+    let root_name = b.bodies[0].name.clone();
     for (i, t) in tops.iter().enumerate() {
         if i != chosen {
             let name = t.node.attribute("name").unwrap_or("(unnamed)");
@@ -278,13 +281,13 @@ struct Top<'a, 'i> {
 
 /// Unknown element names met, each with its first line and count, in order of first appearance.
 #[derive(Default)]
-struct Unknown {
+pub(crate) struct Unknown {
     seen: Vec<(String, u32, usize)>,
 }
 
 impl Unknown {
     /// Records an element this loader does not know.
-    fn note(&mut self, xml: &Xml, node: Node) {
+    pub(crate) fn note(&mut self, xml: &Xml, node: Node) {
         let tag = node.tag_name().name();
         match self.seen.iter_mut().find(|(t, _, _)| t == tag) {
             Some(entry) => entry.2 += 1,
@@ -293,7 +296,7 @@ impl Unknown {
     }
 
     /// One warning line per unknown element name.
-    fn lines(&self) -> Vec<String> {
+    pub(crate) fn lines(&self) -> Vec<String> {
         self.seen
             .iter()
             .map(|(tag, line, n)| format!("line {line}: unknown element <{tag}> ignored ({n} in the file)"))
@@ -410,13 +413,15 @@ impl<'x, 'a, 'i> Builder<'x, 'a, 'i> {
                     match self.joint_type(c, class) {
                         "free" => free.push(c),
                         "hinge" => hinges.push((c, class)),
-                        t @ ("slide" | "ball") => return Err(self.xml.invalid(
-                            c,
-                            format!(
+                        t @ ("slide" | "ball") => {
+                            return Err(self.xml.invalid(
+                                c,
+                                format!(
                                 "joint `{}` is a {t} joint: only hinge joints (and a free root joint) are supported",
                                 c.attribute("name").unwrap_or("(unnamed)")
                             ),
-                        )),
+                            ))
+                        }
                         t => return Err(self.xml.invalid_attr(c, "type", format!("unknown joint type `{t}`"))),
                     }
                 }

@@ -149,7 +149,7 @@ impl RobotModel {
                 return Err(format!("joint `{}` axis is not unit ({n})", jt.name));
             }
             if let Some([lo, hi]) = jt.range {
-                if !(lo <= hi) {
+                if lo.is_nan() || hi.is_nan() || lo > hi {
                     return Err(format!("joint `{}` range {lo} .. {hi} is empty", jt.name));
                 }
             }

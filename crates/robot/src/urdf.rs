@@ -21,7 +21,7 @@ use roxmltree::Node;
 use wbwam_motion::rotation::normalized;
 use wbwam_motion::{Axis, EulerOrder, Quat, Vec3};
 
-use crate::mjcf::{elements, file_stem, parse_xml, Xml};
+use crate::mjcf::{elements, file_stem, parse_xml, Unknown, Xml};
 use crate::model::{Body, BodyKind, Joint, ModelError, RobotModel};
 
 /// Loads a URDF file.
@@ -60,14 +60,7 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
         return Err(xml.invalid(root, format!("the root element is <{}>, expected <robot>", root.tag_name().name())));
     }
     let mut warnings = Vec::new();
-    let mut unknown: Vec<(String, u32, usize)> = Vec::new();
-    let mut note = |node: Node| {
-        let tag = node.tag_name().name();
-        match unknown.iter_mut().find(|(t, _, _)| t == tag) {
-            Some(entry) => entry.2 += 1,
-            None => unknown.push((tag.to_string(), xml.line(node), 1)),
-        }
-    };
+    let mut unknown = Unknown::default();
 
     // Links first: joints may name links defined after them.
     let mut links: Vec<(&str, Node)> = Vec::new();
@@ -83,13 +76,13 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
                 links.push((name, c));
                 for e in elements(c) {
                     if !matches!(e.tag_name().name(), "inertial" | "visual" | "collision") {
-                        note(e);
+                        unknown.note(&xml, e);
                     }
                 }
             }
             "joint" => joint_nodes.push(c),
             "material" | "transmission" | "gazebo" | "mujoco" => {}
-            _ => note(c),
+            _ => unknown.note(&xml, c),
         }
     }
 
@@ -105,12 +98,14 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
             "revolute" | "continuous" => Kind::Hinge,
             "fixed" => Kind::Fixed,
             "floating" => Kind::Floating,
-            "prismatic" | "planar" => return Err(xml.invalid(
-                j,
-                format!(
+            "prismatic" | "planar" => {
+                return Err(xml.invalid(
+                    j,
+                    format!(
                     "joint `{name}` is {ty}: only revolute, continuous, fixed and a floating root joint are supported"
                 ),
-            )),
+                ))
+            }
             _ => return Err(xml.invalid_attr(j, "type", format!("unknown joint type `{ty}`"))),
         };
         let mut ends = [None, None];
@@ -163,7 +158,7 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
                 "mimic" => warnings
                     .push(format!("line {}: joint `{name}` mimics another joint: read as independent", xml.line(e))),
                 "dynamics" | "calibration" | "safety_controller" => {}
-                _ => note(e),
+                _ => unknown.note(&xml, e),
             }
         }
         if ty == "revolute" && !has_limit {
@@ -258,9 +253,7 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
         return Err(xml.invalid(links[l].1, format!("link `{}` is not connected to the root link", links[l].0)));
     }
 
-    warnings.extend(
-        unknown.iter().map(|(tag, line, n)| format!("line {line}: unknown element <{tag}> ignored ({n} in the file)")),
-    );
+    warnings.extend(unknown.lines());
     let name = root.attribute("name").map(String::from).unwrap_or_else(|| file_stem(origin));
     let model = RobotModel { name, bodies, joints: model_joints, floating_base: true, warnings };
     model.validate().map_err(|m| xml.invalid(root, m))?;
