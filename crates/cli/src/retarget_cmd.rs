@@ -247,10 +247,11 @@ pub fn bench(data: Option<PathBuf>, json: bool) -> Result<()> {
         .map(|r| r.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.to_string_lossy().ends_with(".bvh.gz")).collect())
         .unwrap_or_default();
     files.sort();
-    let tmp;
+    let mut tmp = None;
     let (what, rig) = if files.is_empty() {
-        tmp = std::env::temp_dir().join(format!("wbwam-bench-retarget-{}", std::process::id()));
-        files = wbwam_motion::synthetic::write_dataset(&tmp, 0, 2, 20.0, 30.0)?;
+        let dir = std::env::temp_dir().join(format!("wbwam-bench-retarget-{}", std::process::id()));
+        files = wbwam_motion::synthetic::write_dataset(&dir, 0, 2, 20.0, 30.0)?;
+        tmp = Some(dir);
         ("synthetic (../shared/data absent)", RigArgs { rig: None, mapping: None })
     } else {
         ("LAFAN1 dance1 + walk4", RigArgs { rig: Some("lafan1".into()), mapping: None })
@@ -270,6 +271,10 @@ pub fn bench(data: Option<PathBuf>, json: bool) -> Result<()> {
         }
         Ok((frames, total, ik))
     })?;
+    if let Some(dir) = tmp {
+        // Best effort: a leftover temp folder is harmless.
+        let _ = std::fs::remove_dir_all(dir);
+    }
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
         .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))

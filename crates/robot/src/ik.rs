@@ -124,6 +124,11 @@ impl IkSolver {
 
     /// Norm of the concatenated unweighted task errors (GMR's convergence measure).
     pub fn error(&mut self, model: &RobotModel, state: &RobotState, tasks: &[FrameTask]) -> f64 {
+        self.squared_errors(model, state, tasks, |_, pos2, rot2| pos2 + rot2).sqrt()
+    }
+
+    /// Sum over tasks of `f(task, |position error|^2, |rotation error|^2)` at `state`.
+    fn squared_errors(&mut self, model: &RobotModel, state: &RobotState, tasks: &[FrameTask], f: impl Fn(&FrameTask, f64, f64) -> f64) -> f64 {
         forward(model, state, &mut self.poses);
         tasks
             .iter()
@@ -131,10 +136,9 @@ impl IkSolver {
                 let p = self.poses[t.body];
                 let ep = sub(t.target.pos, p.pos);
                 let er = rotation_error(t.target.quat, p.quat);
-                ep.iter().chain(&er).map(|v| v * v).sum::<f64>()
+                f(t, ep.iter().map(|v| v * v).sum(), er.iter().map(|v| v * v).sum())
             })
-            .sum::<f64>()
-            .sqrt()
+            .sum()
     }
 
     /// One damped least-squares step with limits; returns the error norm before the step.
@@ -209,16 +213,7 @@ impl IkSolver {
 
     /// The objective's task part, `sum_t |diag(c_t) e_t|^2`, at `state`.
     pub fn cost(&mut self, model: &RobotModel, state: &RobotState, tasks: &[FrameTask]) -> f64 {
-        forward(model, state, &mut self.poses);
-        tasks
-            .iter()
-            .map(|t| {
-                let p = self.poses[t.body];
-                let ep = sub(t.target.pos, p.pos);
-                let er = rotation_error(t.target.quat, p.quat);
-                t.pos_cost.powi(2) * ep.iter().map(|v| v * v).sum::<f64>() + t.rot_cost.powi(2) * er.iter().map(|v| v * v).sum::<f64>()
-            })
-            .sum()
+        self.squared_errors(model, state, tasks, |t, pos2, rot2| t.pos_cost.powi(2) * pos2 + t.rot_cost.powi(2) * rot2)
     }
 
     /// Jacobian column `col` (6 rows) of a point on a body whose chain contains `col`.
