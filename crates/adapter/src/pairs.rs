@@ -37,7 +37,7 @@ use safetensors::tensor::{Dtype, TensorView};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use wbwam_corpus::split::Split;
-use wbwam_corpus::store::{write_corpus, Corpus, CorpusMeta, SequenceEntry, SequenceRecord, Totals};
+use wbwam_corpus::store::{install, remove_siblings, write_corpus, Corpus, CorpusMeta, SequenceEntry, SequenceRecord, Totals};
 use wbwam_engine::params::read_f32_into;
 use wbwam_motion::skeleton::POSE_DIM;
 use wbwam_motion::CanonicalMotion;
@@ -188,17 +188,6 @@ fn check_replaceable(dir: &Path) -> Result<()> {
     Err(AdapterError::RefuseOverwrite { path: dir.to_path_buf() })
 }
 
-/// Removes every entry of `parent` whose name starts with `prefix` (leftovers of crashed writes).
-fn remove_siblings(parent: &Path, prefix: &str) -> Result<()> {
-    for entry in fs::read_dir(parent).map_err(io_err(parent))? {
-        let entry = entry.map_err(io_err(parent))?;
-        if entry.file_name().to_str().is_some_and(|n| n.starts_with(prefix)) {
-            let p = entry.path();
-            fs::remove_dir_all(&p).map_err(io_err(&p))?;
-        }
-    }
-    Ok(())
-}
 
 /// Removes the temporary directory of a failed write when dropped.
 struct PartialDir {
@@ -318,28 +307,6 @@ pub fn write_pairs(dir: &Path, robot: &str, joint_names: &[impl AsRef<str>], seq
     install(&tmp, dir, &parent, &name)?;
     guard.armed = false;
     Ok(summary)
-}
-
-/// Moves `tmp` to `dir`, replacing an existing store there (restored if the swap fails).
-fn install(tmp: &Path, dir: &Path, parent: &Path, name: &str) -> Result<()> {
-    let old = parent.join(format!("{name}.old-{}", std::process::id()));
-    let had_old = fs::symlink_metadata(dir).is_ok();
-    if had_old {
-        if fs::symlink_metadata(&old).is_ok() {
-            fs::remove_dir_all(&old).map_err(io_err(&old))?;
-        }
-        fs::rename(dir, &old).map_err(io_err(dir))?;
-    }
-    if let Err(source) = fs::rename(tmp, dir) {
-        if had_old {
-            // Put the previous store back; the first error is the one to report.
-            let _ = fs::rename(&old, dir);
-        }
-        return Err(AdapterError::Io { path: dir.to_path_buf(), source });
-    }
-    // The new store is in place: old copies are garbage, and failing to delete them is not an error.
-    let _ = remove_siblings(parent, &format!("{name}.old-"));
-    Ok(())
 }
 
 /// One frame of a store: frame `frame` of sequence `seq` (an index into [`PairSet::sequences`]).

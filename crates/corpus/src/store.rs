@@ -669,7 +669,7 @@ fn check_replaceable(dir: &Path) -> Result<(), StoreError> {
 }
 
 /// Remove every entry of `parent` whose name starts with `prefix` (leftovers of earlier writes).
-fn remove_siblings(parent: &Path, prefix: &str) -> Result<(), StoreError> {
+pub fn remove_siblings(parent: &Path, prefix: &str) -> Result<(), StoreError> {
     for entry in fs::read_dir(parent).map_err(io_err(parent))? {
         let entry = entry.map_err(io_err(parent))?;
         if entry.file_name().to_str().is_some_and(|n| n.starts_with(prefix)) {
@@ -680,8 +680,9 @@ fn remove_siblings(parent: &Path, prefix: &str) -> Result<(), StoreError> {
     Ok(())
 }
 
-/// Move `tmp` to `dir`, replacing an existing corpus there.
-fn install(tmp: &Path, dir: &Path, parent: &Path, name: &str) -> Result<(), StoreError> {
+/// Move the finished folder `tmp` to `dir` (`parent/name`), replacing what was there: the old
+/// folder is set aside first and put back if the swap fails. Also used by other stores.
+pub fn install(tmp: &Path, dir: &Path, parent: &Path, name: &str) -> Result<(), StoreError> {
     let old = parent.join(format!("{name}.old-{}", std::process::id()));
     let had_old = fs::symlink_metadata(dir).is_ok();
     if had_old {
