@@ -17,6 +17,7 @@
 
 pub mod curves;
 mod font;
+pub mod grid;
 mod render;
 
 use std::io::Write;
@@ -123,6 +124,9 @@ pub enum VizError {
         /// Its title.
         title: String,
     },
+    /// An image grid had no tiles, tiles of different sizes, or zero size.
+    #[error("invalid image grid: {0}")]
+    BadGrid(&'static str),
     /// Zero columns or a zero panel size.
     #[error("invalid filmstrip options: {0}")]
     InvalidOptions(&'static str),

@@ -1,0 +1,98 @@
+//! The one error type of the crate: every variant names what it is about (URL, key, dtype, shape, the
+//! server's own message) so that an evaluator's log line says which server and which field went wrong.
+
+use std::io;
+use std::time::Duration;
+
+/// Everything that can go wrong between an observation and an action chunk.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    /// The URL is not a `ws://host:port` URL this client can use.
+    #[error("policy server URL {url:?} is not usable: {reason} (expected ws://host:port)")]
+    InvalidUrl { url: String, reason: String },
+
+    /// The TCP connection failed with an error that retrying would not fix (not "connection refused").
+    #[error("could not connect to the policy server at {url}: {source}")]
+    Connect { url: String, source: io::Error },
+
+    /// No server answered within the connect timeout (the last attempt's error is kept).
+    #[error("no policy server answered at {url} within {timeout:?} (last error: {last_error})")]
+    ConnectTimeout { url: String, timeout: Duration, last_error: String },
+
+    /// The TCP connection opened but the websocket upgrade failed.
+    #[error("websocket handshake with the policy server at {url} failed: {source}")]
+    Handshake { url: String, source: Box<tungstenite::Error> },
+
+    /// A socket-level failure after the handshake (reset, protocol violation, socket options).
+    #[error("websocket error talking to the policy server at {url}: {source}")]
+    Transport { url: String, source: Box<tungstenite::Error> },
+
+    /// The server did not reply to a request within the reply timeout.
+    #[error("the policy server at {url} sent no reply within {timeout:?}")]
+    ReplyTimeout { url: String, timeout: Duration },
+
+    /// The server sent a text message: in the openpi protocol that is the traceback of a server-side error.
+    #[error("the policy server at {url} reported an error:\n{message}")]
+    Server { url: String, message: String },
+
+    /// The server closed the connection (its close code and reason, when it gave them).
+    #[error("the policy server at {url} closed the connection: {reason}")]
+    Closed { url: String, reason: String },
+
+    /// The server sent a message nobody asked for, or of a kind the protocol does not use.
+    #[error("the policy server at {url} broke the protocol: {detail}")]
+    Protocol { url: String, detail: String },
+
+    /// An earlier error left the connection unusable; `WebsocketPolicy::connect` makes a new one.
+    #[error("the connection to the policy server at {url} was dropped after an earlier error")]
+    Disconnected { url: String },
+
+    /// After reconnecting to a server that had closed an idle connection, its metadata differed: it is
+    /// not the same policy any more.
+    #[error("the policy server at {url} came back with different metadata: was {before}, now {after}")]
+    MetadataChanged { url: String, before: String, after: String },
+
+    /// The bytes are not one complete msgpack value.
+    #[error("malformed msgpack: {detail}")]
+    Msgpack { detail: String },
+
+    /// A message that must be a msgpack map (the reply, the metadata) is something else.
+    #[error("the {what} is not a msgpack map but {found}")]
+    NotAMap { what: &'static str, found: String },
+
+    /// A required key is missing from a map.
+    #[error("missing key {key:?} (keys present: {present:?})")]
+    MissingKey { key: String, present: Vec<String> },
+
+    /// A value that must be a msgpack_numpy ndarray is something else.
+    #[error("{key}: expected a msgpack_numpy ndarray (a map marked __ndarray__), found {found}")]
+    NotAnArray { key: String, found: String },
+
+    /// A map marked `__ndarray__` / `__npgeneric__` lacks a field or holds a field of the wrong type.
+    #[error("{key}: malformed msgpack_numpy value: {detail}")]
+    MalformedArray { key: String, detail: String },
+
+    /// An ndarray whose bytes do not match its dtype and shape, or whose dtype string is not numpy's.
+    #[error("invalid ndarray (dtype {dtype:?}, shape {shape:?}, {bytes} bytes): {reason}")]
+    InvalidArray { dtype: String, shape: Vec<usize>, bytes: usize, reason: String },
+
+    /// Actions must be floating point; integer (or other) dtypes are refused rather than converted.
+    #[error("{key}: dtype {dtype:?} is not accepted for actions (accepted: float32 or float64, either byte order)")]
+    ActionDtype { key: String, dtype: String },
+
+    /// Actions must be a non-empty (horizon, dim) array.
+    #[error("{key}: shape {shape:?}, expected (horizon >= 1, dim >= 1)")]
+    ActionShape { key: String, shape: Vec<usize> },
+
+    /// An image whose byte count is not width * height * 3.
+    #[error("RGB image {width}x{height} holds {len} bytes, expected {width} * {height} * 3")]
+    ImageSize { width: usize, height: usize, len: usize },
+
+    /// An action chunk that is empty or whose value count is not horizon * dim.
+    #[error("action chunk ({horizon}, {dim}) must have horizon, dim >= 1 and horizon * dim values, got {len}")]
+    ChunkSize { horizon: usize, dim: usize, len: usize },
+
+    /// A metadata value that has no JSON form (a msgpack extension type).
+    #[error("{key}: msgpack extension type {ext_type} has no JSON form")]
+    UnsupportedMetadata { key: String, ext_type: i8 },
+}

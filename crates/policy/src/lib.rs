@@ -1,0 +1,20 @@
+//! The policy protocol: observations in, action chunks out.
+//!
+//! - `Policy`: the trait an evaluator drives, for in-process policies and served ones alike;
+//! - `WebsocketPolicy`: a client of openpi-style policy servers (any language), speaking openpi's
+//!   websocket + msgpack_numpy protocol as openpi_client does;
+//! - `wire` and `msgpack_numpy`: the messages and their encoding, usable on their own (e.g. by a server).
+
+mod error;
+pub mod msgpack_numpy;
+mod types;
+mod websocket;
+pub mod wire;
+
+pub use error::PolicyError;
+pub use types::{ActionChunk, Observation, Policy, PolicyMetadata, RgbImage};
+pub use websocket::{ConnectOptions, WebsocketPolicy};
+pub use wire::{keys, WireKeys};
+
+/// The msgpack value type of the `msgpack_numpy` and `wire` functions.
+pub use rmpv;
