@@ -20,6 +20,10 @@ use wbwam_viz::{canonical_track, render_filmstrip, save_png, FilmstripOptions, T
 mod adapter_cmd;
 mod humanoid_adapter;
 mod retarget_cmd;
+#[cfg(feature = "sim")]
+mod sim_cmd;
+#[cfg(feature = "sim")]
+mod sim_demos;
 mod robot_preview;
 mod robot_cmd;
 mod stage1_cmd;
@@ -74,6 +78,19 @@ enum Command {
     /// The per-robot adapter G_e: robot joint state -> the 63-D motion space.
     #[command(subcommand)]
     Adapter(adapter_cmd::AdapterCmd),
+    /// The simulated G1 task suite (MuJoCo): scenes, pictures, expert demonstrations as a LeRobot
+    /// dataset, milestone evaluation of policies.
+    #[cfg(feature = "sim")]
+    #[command(subcommand)]
+    Sim(sim_cmd::SimCmd),
+    /// The simulated G1 task suite: this binary was built without it (`scripts/setup-mujoco.sh`,
+    /// then `cargo build --release --features sim`).
+    #[cfg(not(feature = "sim"))]
+    Sim {
+        /// Ignored.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Write the built-in procedural (synthetic) motion source as BVH files.
     Synthetic {
         /// Output folder.
@@ -317,6 +334,10 @@ fn run(cli: Cli) -> Result<()> {
         Command::Robot(cmd) => robot_cmd::run(cmd),
         Command::Retarget(args) => retarget_cmd::run(&args),
         Command::Adapter(cmd) => adapter_cmd::run(cmd),
+        #[cfg(feature = "sim")]
+        Command::Sim(cmd) => sim_cmd::run(cmd),
+        #[cfg(not(feature = "sim"))]
+        Command::Sim { .. } => anyhow::bail!("this wbwam was built without the simulator: run scripts/setup-mujoco.sh, then cargo build --release --features sim"),
     }
 }
 

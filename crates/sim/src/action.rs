@@ -30,6 +30,17 @@ pub const ACTION_DIM: usize = 34;
 /// Floor on the standard deviation when normalizing actions (constant dims have zero spread).
 pub const NORM_EPS: f64 = 1e-6;
 
+/// Name of each dimension, as datasets label the action vector.
+pub const NAMES: [&str; ACTION_DIM] = [
+    "left_shoulder_pitch", "left_shoulder_roll", "left_shoulder_yaw", "left_elbow", "left_wrist_roll", "left_wrist_pitch", "left_wrist_yaw",
+    "right_shoulder_pitch", "right_shoulder_roll", "right_shoulder_yaw", "right_elbow", "right_wrist_roll", "right_wrist_pitch", "right_wrist_yaw",
+    "grip_left", "grip_right", "head_reserved_0", "head_reserved_1",
+    "pelvis_height", "pelvis_pitch", "pelvis_roll", "stance_width", "pelvis_forward", "pelvis_lateral",
+    "waist_yaw", "waist_roll", "waist_pitch",
+    "root_vx", "root_vy", "root_yaw_rate", "step_height", "step_period", "step_length",
+    "mode",
+];
+
 /// Range of each dimension (arms and waist: the G1's hardware limits from Unitree's MJCF).
 pub const RANGES: [[f64; 2]; ACTION_DIM] = [
     [-3.0892, 2.6704],

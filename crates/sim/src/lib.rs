@@ -7,6 +7,7 @@
 pub mod action;
 pub mod controller;
 pub mod env;
+pub mod eval;
 pub mod expert;
 pub mod scene;
 pub mod support;

@@ -1,6 +1,5 @@
-//! LeRobot v2.1 datasets: `meta/info.json` plus one parquet file per episode
-//! (`data/chunk-XXX/episode_YYYYYY.parquet` by the `data_path` template), read into
-//! [`JointStateMotion`]s from the `observation.state` column.
+//! Reading LeRobot v2.1 datasets: `meta/info.json`, the `observation.state` column of an episode as
+//! a [`JointStateMotion`], and every float32/int64 column of an episode file as plain arrays.
 //!
 //! The state names in `info.json` come in three shapes across LeRobot datasets: a flat list
 //! `["a", "b"]`, a nested list `[["a", "b"]]` (the G1 sample), or a dict `{"motors": ["a", "b"]}`;
@@ -10,9 +9,12 @@
 //!
 //! Parquet is read with the `parquet` crate's row (record) API, without Arrow.
 
+use std::collections::BTreeMap;
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
+use parquet::basic::{ConvertedType, LogicalType, Repetition, Type as PhysicalType};
 use parquet::file::reader::{FileReader, SerializedFileReader};
 use parquet::record::Field;
 use parquet::schema::types::Type;
@@ -279,4 +281,108 @@ fn read_state_column(path: &Path, width: usize) -> Result<Vec<f64>, HumanoidErro
         }
     }
     Ok(values)
+}
+
+/// Every float32 and int64 column of one LeRobot episode parquet file, decoded.
+///
+/// A `fixed_size_list<float32>` column (a vector feature such as `observation.state`) is a `(dim,
+/// values)` pair with `values` row-major, rows x dim; a scalar float32 column (`timestamp`) has
+/// dim 1. Columns of other types (strings, booleans, doubles) are named in `other`, not decoded.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LeRobotColumns {
+    /// Rows in the file: the episode's frames.
+    pub rows: usize,
+    /// float32 columns by name: `(dim, rows * dim values)`, bit for bit as stored.
+    pub float32: BTreeMap<String, (usize, Vec<f32>)>,
+    /// int64 columns by name (`frame_index`, `episode_index`, `index`, `task_index`), one per row.
+    pub int64: BTreeMap<String, Vec<i64>>,
+    /// Top-level columns of any other type, in file order.
+    pub other: Vec<String>,
+}
+
+/// How [`read_lerobot_columns`] decodes a top-level parquet column.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum ColumnKind {
+    /// A three-level LIST of float leaves (what pyarrow writes for `fixed_size_list<float32>`).
+    FloatList,
+    /// A float32 leaf.
+    Float,
+    /// An int64 leaf.
+    Int64,
+}
+
+/// The kind of a top-level column, or `None` when it is not one [`read_lerobot_columns`] decodes.
+fn column_kind(field: &Type) -> Option<ColumnKind> {
+    if field.is_primitive() {
+        return match field.get_physical_type() {
+            PhysicalType::FLOAT => Some(ColumnKind::Float),
+            PhysicalType::INT64 => Some(ColumnKind::Int64),
+            _ => None,
+        };
+    }
+    let info = field.get_basic_info();
+    let is_list = info.converted_type() == ConvertedType::LIST || info.logical_type_ref() == Some(&LogicalType::List);
+    // LIST annotation > one repeated group > one float leaf (parquet's three-level list layout);
+    // the legacy two-level form (a repeated leaf) is not what pyarrow writes and is not decoded.
+    let [list] = field.get_fields() else { return None };
+    let list_info = list.get_basic_info();
+    if !(is_list && list.is_group() && list_info.has_repetition() && list_info.repetition() == Repetition::REPEATED) {
+        return None;
+    }
+    let [element] = list.get_fields() else { return None };
+    (element.is_primitive() && element.get_physical_type() == PhysicalType::FLOAT).then_some(ColumnKind::FloatList)
+}
+
+/// Reads every float32 (scalar or list) and int64 column of the LeRobot episode file `path`.
+///
+/// Each list column must have the same length in every row (its dim); null values are errors, as
+/// LeRobot never writes them. Errors name the file, the column and the row.
+pub fn read_lerobot_columns(path: impl AsRef<Path>) -> Result<LeRobotColumns, HumanoidError> {
+    let path = path.as_ref();
+    let err = |reason: String| HumanoidError::Parquet { path: path.to_path_buf(), reason };
+    let file = File::open(path).map_err(|source| HumanoidError::Io { path: path.to_path_buf(), source })?;
+    let reader = SerializedFileReader::new(file).map_err(|e| err(e.to_string()))?;
+    let metadata = reader.metadata().file_metadata();
+    let schema = metadata.schema();
+    let mut out = LeRobotColumns { rows: usize::try_from(metadata.num_rows()).unwrap_or(0), ..Default::default() };
+    let mut kinds = BTreeMap::new();
+    let mut decoded: Vec<Arc<Type>> = Vec::new();
+    for field in schema.get_fields() {
+        match column_kind(field) {
+            Some(kind) => {
+                kinds.insert(field.name().to_owned(), kind);
+                decoded.push(field.clone());
+            }
+            None => out.other.push(field.name().to_owned()),
+        }
+    }
+    let projection =
+        Type::group_type_builder(schema.name()).with_fields(decoded).build().map_err(|e| err(e.to_string()))?;
+    let iter = reader.get_row_iter(Some(projection)).map_err(|e| err(e.to_string()))?;
+    for (t, row) in iter.enumerate() {
+        let row = row.map_err(|e| err(format!("row {t}: {e}")))?;
+        for (name, value) in row.get_column_iter() {
+            let bad = |what: &dyn std::fmt::Display| err(format!("row {t}, column `{name}`: {what}"));
+            match (kinds.get(name), value) {
+                (Some(ColumnKind::FloatList), Field::ListInternal(list)) => {
+                    let (dim, values) = out.float32.entry(name.clone()).or_insert((list.len(), Vec::new()));
+                    if list.len() != *dim {
+                        return Err(bad(&format!("{} values, earlier rows have {dim}", list.len())));
+                    }
+                    for (k, v) in list.elements().iter().enumerate() {
+                        match v {
+                            Field::Float(v) => values.push(*v),
+                            other => return Err(bad(&format!("value {k} is {other}, not a float32"))),
+                        }
+                    }
+                }
+                (Some(ColumnKind::Float), Field::Float(v)) => {
+                    out.float32.entry(name.clone()).or_insert((1, Vec::new())).1.push(*v)
+                }
+                (Some(ColumnKind::Int64), Field::Long(v)) => out.int64.entry(name.clone()).or_default().push(*v),
+                (_, other) => return Err(bad(other)),
+            }
+        }
+    }
+    Ok(out)
 }

@@ -1,0 +1,272 @@
+//! The evaluator: rollouts from the committed evaluation states, scored by milestones.
+//!
+//! The paper's cadence is the default: the policy is queried for an action chunk, the first
+//! `replan_every` rows (32) run at 30 Hz, then it is queried again. Built-in baselines: the
+//! scripted expert (the ceiling; it is privileged and replans every frame), replay (demonstration
+//! `k`'s actions run open-loop from evaluation state `k`), static (hold the starting pose; the
+//! floor), and any [`wbwam_policy::Policy`] (in process, or an openpi-style server through
+//! [`wbwam_policy::WebsocketPolicy`]), which sees only the image, proprioception and instruction.
+
+use serde::Serialize;
+use wbwam_policy::{Observation as PolicyObservation, Policy, PolicyError, RgbImage};
+
+use crate::action::{Command, ACTION_DIM};
+use crate::env::{Env, Evaluation, Observation, IMAGE_SIZE};
+use crate::expert::Expert;
+use crate::task::{score, InitState, TaskKind};
+
+/// Something that produces actions for a rollout.
+pub trait Agent {
+    /// Prepares for a rollout from `init` (the environment is already reset to it).
+    fn reset(&mut self, env: &Env, rollout: usize) -> Result<(), PolicyError>;
+    /// The next action chunk (rows of 34-D actions) for an observation.
+    fn chunk(&mut self, obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, PolicyError>;
+    /// Rows of a chunk to execute before querying again (`None`: the default cadence).
+    fn replan_every(&self) -> Option<usize> {
+        None
+    }
+}
+
+/// The scripted expert: privileged, closed-loop every frame.
+pub struct ExpertAgent(pub Expert);
+
+impl Agent for ExpertAgent {
+    fn reset(&mut self, env: &Env, _rollout: usize) -> Result<(), PolicyError> {
+        let (init, layout) = env.layout().expect("reset before the agent");
+        self.0.reset(layout, init.robot);
+        Ok(())
+    }
+    fn chunk(&mut self, obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, PolicyError> {
+        Ok(vec![self.0.act(obs)])
+    }
+    fn replan_every(&self) -> Option<usize> {
+        Some(1)
+    }
+}
+
+/// Holds the pose the robot starts in: default stance, arms at rest, hands open.
+pub struct StaticAgent;
+
+impl Agent for StaticAgent {
+    fn reset(&mut self, _env: &Env, _rollout: usize) -> Result<(), PolicyError> {
+        Ok(())
+    }
+    fn chunk(&mut self, _obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, PolicyError> {
+        Ok(vec![Command::default().to_vector(); 32])
+    }
+}
+
+/// Replays recorded action sequences open-loop: rollout `k` gets sequence `k % n`.
+pub struct ReplayAgent {
+    episodes: Vec<Vec<[f64; ACTION_DIM]>>,
+    current: Vec<[f64; ACTION_DIM]>,
+    cursor: usize,
+}
+
+impl ReplayAgent {
+    /// A replay of these episodes' actions.
+    pub fn new(episodes: Vec<Vec<[f64; ACTION_DIM]>>) -> ReplayAgent {
+        ReplayAgent { episodes, current: Vec::new(), cursor: 0 }
+    }
+}
+
+impl Agent for ReplayAgent {
+    fn reset(&mut self, _env: &Env, rollout: usize) -> Result<(), PolicyError> {
+        self.current = self.episodes.get(rollout % self.episodes.len().max(1)).cloned().unwrap_or_default();
+        self.cursor = 0;
+        Ok(())
+    }
+    fn chunk(&mut self, _obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, PolicyError> {
+        let end = (self.cursor + 32).min(self.current.len());
+        let mut rows = self.current[self.cursor..end].to_vec();
+        self.cursor = end;
+        if rows.is_empty() {
+            rows.push(*self.current.last().unwrap_or(&Command::default().to_vector()));
+        }
+        Ok(rows)
+    }
+}
+
+/// Any policy speaking the wbwam policy protocol (image, proprioception, instruction in; chunk out).
+pub struct PolicyAgent<P: Policy>(pub P);
+
+impl<P: Policy> Agent for PolicyAgent<P> {
+    fn reset(&mut self, _env: &Env, _rollout: usize) -> Result<(), PolicyError> {
+        self.0.reset();
+        Ok(())
+    }
+    fn chunk(&mut self, obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, PolicyError> {
+        let image = match &obs.image {
+            Some(rgb) => Some(RgbImage::new(IMAGE_SIZE, IMAGE_SIZE, rgb.clone())?),
+            None => None,
+        };
+        let query = PolicyObservation { image, state: obs.state.iter().map(|&v| v as f32).collect(), prompt: obs.instruction.clone() };
+        let chunk = self.0.infer(&query)?;
+        if chunk.dim() != ACTION_DIM {
+            return Err(PolicyError::ActionShape { key: "actions".into(), shape: vec![chunk.horizon(), chunk.dim()] });
+        }
+        Ok(chunk.rows().map(|r| std::array::from_fn(|i| if r[i].is_finite() { r[i] as f64 } else { f64::NAN })).collect())
+    }
+}
+
+/// One rollout's result.
+#[derive(Clone, Debug, Serialize)]
+pub struct RolloutResult {
+    /// Rollout index (evaluation state index).
+    pub rollout: usize,
+    /// Seed of its initial state.
+    pub seed: u64,
+    /// Seen or unseen variation.
+    pub split: crate::task::Split,
+    /// Points earned.
+    pub points: f64,
+    /// Time each milestone was reached, s.
+    pub milestones: Vec<Option<f64>>,
+    /// All milestones reached.
+    pub success: bool,
+    /// The robot fell.
+    pub fell: bool,
+    /// Simulated seconds.
+    pub sim_seconds: f64,
+    /// Wall seconds.
+    pub wall_seconds: f64,
+    /// Mean and peak pelvis-support force, % of body weight.
+    pub support_force_pct: [f64; 2],
+    /// Mean and peak pelvis-support torque, N m.
+    pub support_torque: [f64; 2],
+    /// Planted-foot horizontal travel per second of stance, cm/s.
+    pub slip_cm_per_s: f64,
+}
+
+/// Runs one rollout from `init`; `frames` receives each egocentric image (rgb mode).
+pub fn rollout(env: &mut Env, agent: &mut dyn Agent, init: InitState, index: usize, replan_every: usize, mut frames: impl FnMut(&[u8])) -> Result<RolloutResult, Box<dyn std::error::Error + Send + Sync>> {
+    let wall = std::time::Instant::now();
+    let seed = init.seed;
+    let split = init.variation.split();
+    let mut obs = env.reset_to(init)?;
+    agent.reset(env, index)?;
+    if let Some(img) = &obs.image {
+        frames(img);
+    }
+    let every = agent.replan_every().unwrap_or(replan_every).max(1);
+    'episode: loop {
+        let chunk = agent.chunk(&obs)?;
+        for action in chunk.iter().take(every) {
+            let step = env.step(action)?;
+            obs = step.observation;
+            if let Some(img) = &obs.image {
+                frames(img);
+            }
+            if step.done {
+                break 'episode;
+            }
+        }
+    }
+    let e: Evaluation = env.evaluate();
+    let weight = env.robot_weight();
+    Ok(RolloutResult {
+        rollout: index,
+        seed,
+        split,
+        points: e.points,
+        milestones: e.milestones.reached.clone(),
+        success: e.success,
+        fell: e.fell,
+        sim_seconds: e.time,
+        wall_seconds: wall.elapsed().as_secs_f64(),
+        support_force_pct: [100.0 * e.support.force_mean() / weight, 100.0 * e.support.force_peak / weight],
+        support_torque: [e.support.torque_mean(), e.support.torque_peak],
+        slip_cm_per_s: 100.0 * e.slip / e.stance_time.max(1e-9),
+    })
+}
+
+/// The per-task summary of a set of rollouts.
+#[derive(Clone, Debug, Serialize)]
+pub struct TaskSummary {
+    /// Task name.
+    pub task: &'static str,
+    /// Policy name.
+    pub policy: String,
+    /// Rollouts.
+    pub rollouts: usize,
+    /// The paper's score, %.
+    pub score: f64,
+    /// 95 % confidence interval of the score (normal approximation over rollouts), %.
+    pub ci95: [f64; 2],
+    /// Fraction of rollouts that reached each milestone.
+    pub milestone_rates: Vec<(String, f64)>,
+    /// Mean support force over rollouts, % of body weight; and the largest peak.
+    pub support_force_pct: [f64; 2],
+    /// Mean slip, cm/s of stance.
+    pub slip_cm_per_s: f64,
+    /// Falls.
+    pub falls: usize,
+    /// Simulated seconds per wall second.
+    pub real_time_factor: f64,
+}
+
+/// Summarizes rollouts of one task.
+pub fn summarize(task: TaskKind, policy: &str, results: &[RolloutResult]) -> TaskSummary {
+    let max = task.max_points();
+    let points: Vec<f64> = results.iter().map(|r| r.points).collect();
+    let s = score(&points, max);
+    let n = results.len().max(1) as f64;
+    let fractions: Vec<f64> = points.iter().map(|p| 100.0 * p / max).collect();
+    let var = fractions.iter().map(|f| (f - s).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    let half = 1.96 * (var / n).sqrt();
+    let milestone_rates = task
+        .milestones()
+        .iter()
+        .enumerate()
+        .map(|(m, (name, _))| (name.to_string(), results.iter().filter(|r| r.milestones[m].is_some()).count() as f64 / n))
+        .collect();
+    let sim: f64 = results.iter().map(|r| r.sim_seconds).sum();
+    let wall: f64 = results.iter().map(|r| r.wall_seconds).sum();
+    TaskSummary {
+        task: task.name(),
+        policy: policy.to_string(),
+        rollouts: results.len(),
+        score: s,
+        ci95: [(s - half).max(0.0), (s + half).min(100.0)],
+        milestone_rates,
+        support_force_pct: [results.iter().map(|r| r.support_force_pct[0]).sum::<f64>() / n, results.iter().map(|r| r.support_force_pct[1]).fold(0.0, f64::max)],
+        slip_cm_per_s: results.iter().map(|r| r.slip_cm_per_s).sum::<f64>() / n,
+        falls: results.iter().filter(|r| r.fell).count(),
+        real_time_factor: sim / wall.max(1e-9),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(points: f64, reached: Vec<Option<f64>>) -> RolloutResult {
+        RolloutResult {
+            rollout: 0,
+            seed: 0,
+            split: crate::task::Split::Seen,
+            points,
+            milestones: reached,
+            success: false,
+            fell: false,
+            sim_seconds: 10.0,
+            wall_seconds: 2.0,
+            support_force_pct: [10.0, 30.0],
+            support_torque: [1.0, 2.0],
+            slip_cm_per_s: 1.0,
+        }
+    }
+
+    #[test]
+    fn summary_score_rates_and_interval() {
+        let rs = vec![result(15.0, vec![Some(1.0), Some(2.0), Some(3.0)]), result(5.0, vec![Some(1.0), None, None]), result(0.0, vec![None, None, None])];
+        let s = summarize(TaskKind::BoxTransfer, "t", &rs);
+        assert!((s.score - 100.0 * 20.0 / 45.0).abs() < 1e-9);
+        assert_eq!(s.milestone_rates[0].1, 2.0 / 3.0);
+        assert_eq!(s.milestone_rates[2].1, 1.0 / 3.0);
+        // Per-rollout scores 100, 33.3, 0: sample sd 50.9, half-width 1.96 * 50.9 / sqrt(3) = 57.6.
+        assert!((s.ci95[1] - 100.0).abs() < 1e-9);
+        assert!(s.ci95[0] == 0.0);
+        assert!((s.real_time_factor - 5.0).abs() < 1e-12);
+    }
+}
