@@ -17,7 +17,11 @@ computed in float64 and sent as float32. Some prompts are test hooks: "float64" 
 "big-endian" sends >f4, "int32" sends int32 (which a client must refuse), "slow" waits 2 s before
 replying, "raise" fails on the server.
 
-Usage: test_server.py --port PORT [--host 127.0.0.1] [--startup-delay S] [--ping-interval S]
+With --hold V0,V1,...,V33 the server ignores the observation's content (after checking it) and always
+replies with that action repeated HORIZON times: the simulator's evaluator test runs a rollout through
+it and compares with the same actions in process.
+
+Usage: test_server.py --port PORT [--host 127.0.0.1] [--startup-delay S] [--ping-interval S] [--hold V,...]
 """
 
 import argparse
@@ -32,6 +36,8 @@ import websockets.asyncio.server
 import websockets.frames
 
 HORIZON, DIM = 32, 34
+
+HOLD = None
 
 METADATA = {
     "name": "wbwam-test-server",
@@ -80,6 +86,8 @@ def respond(obs):
         raise ValueError(f"prompt must be a str, got {type(prompt)}")
     if prompt == "raise":
         raise RuntimeError("deliberate test failure")
+    if HOLD is not None:
+        return {"actions": np.tile(HOLD, (HORIZON, 1)).astype("<f4")}
     mean = float(image.mean()) if image is not None else 0.0
     t = np.arange(HORIZON)[:, None]
     j = np.arange(DIM)[None, :]
@@ -129,4 +137,8 @@ if __name__ == "__main__":
     parser.add_argument("--port", type=int, required=True)
     parser.add_argument("--startup-delay", type=float, default=0.0, help="seconds to wait before listening")
     parser.add_argument("--ping-interval", type=float, default=20.0, help="keepalive ping interval and timeout (s)")
-    asyncio.run(main(parser.parse_args()))
+    parser.add_argument("--hold", default=None, help="comma-separated action to send for every observation")
+    args = parser.parse_args()
+    if args.hold is not None:
+        HOLD = np.array([float(v) for v in args.hold.split(",")], dtype=np.float64)
+    asyncio.run(main(args))

@@ -168,7 +168,7 @@ fn make_agent(task: TaskKind, policy: &str) -> Result<(Box<dyn Agent>, String)> 
         return Ok((Box::new(StaticAgent), "static".into()));
     }
     if let Some(dir) = policy.strip_prefix("replay:") {
-        let episodes = crate::sim_demos::read_actions(Path::new(dir), task)?;
+        let episodes = wbwam_sim::demos::read_actions(Path::new(dir))?;
         if episodes.is_empty() {
             bail!("{dir} holds no {} demonstrations to replay", task.name());
         }

@@ -6,6 +6,7 @@
 
 pub mod action;
 pub mod controller;
+pub mod demos;
 pub mod env;
 pub mod eval;
 pub mod expert;

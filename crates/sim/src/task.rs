@@ -28,6 +28,8 @@ pub const FALL_TILT: f64 = 1.0;
 pub const EVAL_SEED_BASE: u64 = 1_000_000;
 /// Committed evaluation initial states per task.
 pub const EVAL_STATES: usize = 50;
+/// The committed evaluation initial states of every task, like LIBERO's fixed init states.
+pub const EVAL_STATES_JSON: &str = include_str!("../assets/eval_states.json");
 
 /// The four tasks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
@@ -171,14 +173,28 @@ impl InitState {
     pub fn from_seed(task: TaskKind, seed: u64) -> InitState {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (task as u64) << 56);
         let split = if seed >= EVAL_SEED_BASE && (seed - EVAL_SEED_BASE) % 2 == 1 { Split::Unseen } else { Split::Seen };
-        let variation = Variation::sample(&mut rng, split);
+        let mut variation = Variation::sample(&mut rng, split);
+        if task == TaskKind::BoxTransfer {
+            // The box is always a cube: an unseen box variation needs another unseen factor.
+            variation.shape = Shape::Cube;
+            if split == Split::Unseen && variation.split() == Split::Seen {
+                variation.color = SEEN_COLORS + (seed as usize % (COLORS.len() - SEEN_COLORS));
+            }
+        }
         let robot = [rng.gen_range(-0.03..0.03), rng.gen_range(-0.03..0.03), rng.gen_range(-0.05..0.05)];
         let object_jitter = (0..task_layout_objects(task)).map(|_| [rng.gen_range(-0.025..0.025), rng.gen_range(-0.025..0.025)]).collect();
         InitState { task, seed, variation, robot, object_jitter }
     }
 
-    /// The committed evaluation states of a task: seeds `EVAL_SEED_BASE .. + EVAL_STATES`.
+    /// The committed evaluation states of a task ([`EVAL_STATES_JSON`], drawn once from seeds
+    /// `EVAL_SEED_BASE .. + EVAL_STATES`); evaluation never depends on the generator's code.
     pub fn evaluation(task: TaskKind) -> Vec<InitState> {
+        let all: Vec<InitState> = serde_json::from_str(EVAL_STATES_JSON).expect("the committed evaluation states parse (tested)");
+        all.into_iter().filter(|s| s.task == task).collect()
+    }
+
+    /// The evaluation states as the generator draws them today (what [`EVAL_STATES_JSON`] holds).
+    pub fn draw_evaluation(task: TaskKind) -> Vec<InitState> {
         (0..EVAL_STATES as u64).map(|k| InitState::from_seed(task, EVAL_SEED_BASE + k)).collect()
     }
 }
@@ -568,12 +584,22 @@ mod tests {
         assert!(w.fallen());
     }
 
+    /// Rewrites the committed evaluation states (a tool, run deliberately with `--ignored`).
+    #[test]
+    #[ignore]
+    fn write_eval_states() {
+        let all: Vec<InitState> = TaskKind::ALL.into_iter().flat_map(InitState::draw_evaluation).collect();
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/eval_states.json");
+        std::fs::write(path, serde_json::to_string_pretty(&all).unwrap() + "\n").unwrap();
+    }
+
     #[test]
     fn seeds_give_fixed_states_and_eval_seeds_are_disjoint() {
         for task in TaskKind::ALL {
             assert_eq!(InitState::from_seed(task, 17), InitState::from_seed(task, 17));
             assert_ne!(InitState::from_seed(task, 17), InitState::from_seed(task, 18));
             let eval = InitState::evaluation(task);
+            assert_eq!(eval, InitState::draw_evaluation(task), "assets/eval_states.json no longer matches the generator: regenerate it deliberately (cargo test -p wbwam-sim write_eval_states -- --ignored)");
             assert_eq!(eval.len(), EVAL_STATES);
             assert!(eval.iter().all(|s| s.seed >= EVAL_SEED_BASE));
             assert!(eval.iter().filter(|s| s.variation.split() == Split::Unseen).count() == EVAL_STATES / 2);
