@@ -17,9 +17,9 @@ computed in float64 and sent as float32. Some prompts are test hooks: "float64" 
 "big-endian" sends >f4, "int32" sends int32 (which a client must refuse), "slow" waits 2 s before
 replying, "raise" fails on the server.
 
-With --hold V0,V1,...,V33 the server ignores the observation's content (after checking it) and always
-replies with that action repeated HORIZON times: the simulator's evaluator test runs a rollout through
-it and compares with the same actions in process.
+With --hold V0,V1,...,V33 [--ramp R] the server ignores the observation's content (after checking it) and
+always replies with that action repeated HORIZON times, row t adding R * t to dimension 7: the
+simulator's evaluator test runs a rollout through it and compares with the same rows replayed in process.
 
 Usage: test_server.py --port PORT [--host 127.0.0.1] [--startup-delay S] [--ping-interval S] [--hold V,...]
 """
@@ -38,6 +38,7 @@ import websockets.frames
 HORIZON, DIM = 32, 34
 
 HOLD = None
+RAMP = 0.0
 
 METADATA = {
     "name": "wbwam-test-server",
@@ -87,7 +88,10 @@ def respond(obs):
     if prompt == "raise":
         raise RuntimeError("deliberate test failure")
     if HOLD is not None:
-        return {"actions": np.tile(HOLD, (HORIZON, 1)).astype("<f4")}
+        # Row t adds RAMP * t to dimension 7, so rows differ and their order shows.
+        actions = np.tile(HOLD, (HORIZON, 1))
+        actions[:, 7] += RAMP * np.arange(HORIZON)
+        return {"actions": actions.astype("<f4")}
     mean = float(image.mean()) if image is not None else 0.0
     t = np.arange(HORIZON)[:, None]
     j = np.arange(DIM)[None, :]
@@ -138,7 +142,9 @@ if __name__ == "__main__":
     parser.add_argument("--startup-delay", type=float, default=0.0, help="seconds to wait before listening")
     parser.add_argument("--ping-interval", type=float, default=20.0, help="keepalive ping interval and timeout (s)")
     parser.add_argument("--hold", default=None, help="comma-separated action to send for every observation")
+    parser.add_argument("--ramp", type=float, default=0.0, help="with --hold: add RAMP * row to dimension 7")
     args = parser.parse_args()
     if args.hold is not None:
         HOLD = np.array([float(v) for v in args.hold.split(",")], dtype=np.float64)
+        RAMP = args.ramp
     asyncio.run(main(args))

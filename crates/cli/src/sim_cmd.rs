@@ -1,15 +1,38 @@
-//! `wbwam sim ...`: the simulated G1 task suite (MuJoCo).
+//! `wbwam sim ...`: the simulated G1 task suite (MuJoCo), [`wbwam_sim`].
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use wbwam_sim::env::{Env, ObsMode, IMAGE_SIZE};
-use wbwam_sim::eval::{rollout, summarize, Agent, ExpertAgent, PolicyAgent, ReplayAgent, StaticAgent, TaskSummary};
+use wbwam_sim::eval::{evaluate_task, expert_pictures, file_safe, summarize, Agent, ExpertAgent, PolicyAgent, ReplayAgent, StaticAgent, TaskSummary, CHUNK_ROWS};
 use wbwam_sim::expert::Expert;
 use wbwam_sim::task::{InitState, Layout, TaskKind, EVAL_STATES};
-use wbwam_video::{Mp4Writer, VideoConfig};
 use wbwam_viz::grid::{image_grid, Tile};
+
+/// A task, or every task.
+#[derive(Clone, Debug)]
+pub enum TaskChoice {
+    /// One task.
+    One(TaskKind),
+    /// All four.
+    All,
+}
+
+fn parse_choice(s: &str) -> Result<TaskChoice, String> {
+    if s == "all" {
+        return Ok(TaskChoice::All);
+    }
+    s.parse::<TaskKind>().map(TaskChoice::One).map_err(|e| e.to_string())
+}
+
+fn positive(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(e.to_string()),
+    }
+}
 
 /// The `wbwam sim` subcommands.
 #[derive(clap::Subcommand)]
@@ -17,7 +40,7 @@ pub enum SimCmd {
     /// Write a task's MuJoCo scene (robot, furniture, objects) as self-contained MJCF.
     Scene {
         /// Task: box-transfer, toy-pickup, kneeling-toy-storage, toy-transfer.
-        task: String,
+        task: TaskKind,
         /// Seed of the initial state (variation, object places).
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -29,7 +52,7 @@ pub enum SimCmd {
     /// overview filmstrip (filmstrip.png).
     View {
         /// Task name (see `sim scene`).
-        task: String,
+        task: TaskKind,
         /// Seed of the initial state.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -40,22 +63,30 @@ pub enum SimCmd {
     /// Generate scripted expert demonstrations as a LeRobot v2.1 dataset (parquet, egocentric MP4,
     /// stats, openpi norm_stats.json); failed episodes are counted and not written.
     Demos(crate::sim_demos::DemosArgs),
+    /// Measure the simulator on one core: environment frames/s with and without the camera,
+    /// H.264 encoding, closed-loop real-time factor.
+    Bench {
+        /// Control frames per environment figure.
+        #[arg(long, default_value_t = 600, value_parser = positive)]
+        frames: usize,
+    },
     /// Evaluate a policy on the committed evaluation states (seeds 1,000,000 + k): milestone score
-    /// per task with a 95 % interval, milestone reach rates, pelvis-support effort, foot slip;
-    /// writes eval.json and one egocentric MP4 per rollout.
+    /// per task with a 95 % interval, seen and unseen variations, milestone reach rates,
+    /// pelvis-support effort, foot slip; writes eval-POLICY.json and one egocentric MP4 per rollout.
     Eval {
         /// Task name, or `all`.
-        #[arg(long, default_value = "all")]
-        task: String,
+        #[arg(long, default_value = "all", value_parser = parse_choice)]
+        task: TaskChoice,
         /// Rollouts per task (at most 50, the committed states).
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, default_value_t = 20, value_parser = positive)]
         rollouts: usize,
         /// `expert` (privileged ceiling), `static` (floor), `replay:DATASET_DIR` (a demonstration
-        /// dataset's actions open-loop), or `ws://HOST:PORT` (an openpi-style policy server).
+        /// dataset's actions open-loop; with `--task all`, `{task}` in the path is replaced by each
+        /// task's name), or `ws://HOST:PORT` (an openpi-style policy server).
         #[arg(long, default_value = "expert")]
         policy: String,
-        /// Chunk rows executed before querying again (the paper: 32, one chunk).
-        #[arg(long, default_value_t = 32)]
+        /// Chunk rows executed before querying again (the paper: one chunk of 32).
+        #[arg(long, default_value_t = CHUNK_ROWS, value_parser = positive)]
         replan_every: usize,
         /// Output directory.
         #[arg(long, default_value = "runs/sim-eval")]
@@ -68,115 +99,96 @@ pub enum SimCmd {
 
 /// Runs a `wbwam sim` subcommand.
 pub fn run(cmd: SimCmd) -> Result<()> {
+    // Mesa's llvmpipe renders 224 x 224 as fast on one thread as on two (sim spike), and one
+    // thread per renderer keeps parallel workers from oversubscribing the cores. The process has
+    // no other threads yet.
+    if std::env::var_os("LP_NUM_THREADS").is_none() {
+        std::env::set_var("LP_NUM_THREADS", "1");
+    }
     match cmd {
         SimCmd::Scene { task, seed, out } => {
-            let task = parse_task(&task)?;
             let layout = Layout::new(&InitState::from_seed(task, seed));
             let xml = wbwam_sim::scene::build_scene(&layout.scene)?;
-            write_atomically(&out, xml.as_bytes())?;
+            write_file(&out, xml.as_bytes())?;
             println!("wrote {} ({}, seed {seed}: {})", out.display(), task.name(), layout.instruction);
             Ok(())
         }
-        SimCmd::View { task, seed, out } => view(parse_task(&task)?, seed, &out),
+        SimCmd::View { task, seed, out } => view(task, seed, &out),
         SimCmd::Demos(args) => crate::sim_demos::run(&args),
-        SimCmd::Eval { task, rollouts, policy, replan_every, out, no_video } => {
-            let tasks = if task == "all" { TaskKind::ALL.to_vec() } else { vec![parse_task(&task)?] };
-            if rollouts == 0 || rollouts > EVAL_STATES {
-                bail!("--rollouts must be 1..={EVAL_STATES} (the committed evaluation states per task)");
+        SimCmd::Bench { frames } => {
+            let figures = wbwam_sim::bench::run(frames)?;
+            println!("wbwam sim bench (one thread, LP_NUM_THREADS=1; {} cores on this machine)", std::thread::available_parallelism().map_or(1, |n| n.get()));
+            for f in figures {
+                println!("{:<48} {:>10.1} {}", f.name, f.value, f.unit);
             }
-            std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+            Ok(())
+        }
+        SimCmd::Eval { task, rollouts, policy, replan_every, out, no_video } => {
+            let tasks = match task {
+                TaskChoice::All => TaskKind::ALL.to_vec(),
+                TaskChoice::One(t) => vec![t],
+            };
+            if rollouts > EVAL_STATES {
+                bail!("--rollouts must be at most {EVAL_STATES} (the committed evaluation states per task)");
+            }
             let mut summaries = Vec::new();
             for t in tasks {
                 summaries.push(eval_task(t, rollouts, &policy, replan_every, &out, !no_video)?);
             }
             print_table(&summaries);
-            let json = serde_json::to_vec_pretty(&summaries)?;
-            write_atomically(&out.join("eval.json"), &json)?;
-            println!("wrote {}", out.join("eval.json").display());
+            let path = out.join(format!("eval-{}.json", file_safe(&summaries[0].policy)));
+            write_file(&path, &serde_json::to_vec_pretty(&summaries)?)?;
+            println!("wrote {}", path.display());
             Ok(())
         }
     }
 }
 
-fn parse_task(name: &str) -> Result<TaskKind> {
-    TaskKind::parse(name).with_context(|| {
-        format!("unknown task {name:?}; tasks: {}", TaskKind::ALL.map(TaskKind::name).join(", "))
-    })
-}
-
-fn g1() -> Result<wbwam_robot::model::RobotModel> {
-    Ok(wbwam_robot::builtin::model_by_name("g1-hw").expect("g1-hw is built in")?)
-}
-
-fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    wbwam_motion::npz::write_atomically(path, |f| std::io::Write::write_all(f, bytes)).with_context(|| format!("cannot write {}", path.display()))
 }
 
 fn view(task: TaskKind, seed: u64, out: &Path) -> Result<()> {
+    let (ego, overview, e) = expert_pictures(task, seed, 45, (320, 240))?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let mut env = Env::new(task, ObsMode::Rgb)?;
-    let mut agent = ExpertAgent(Expert::new(g1()?));
-    let init = InitState::from_seed(task, seed);
-    let mut ego = Vec::new();
-    let mut overview = Vec::new();
-    let mut obs = env.reset_to(init)?;
-    agent.reset(&env, 0)?;
-    let mut frame = 0usize;
-    loop {
-        if frame % 45 == 0 {
-            ego.push((obs.image.clone().unwrap_or_default(), format!("{:.1} s", frame as f64 / 30.0)));
-            overview.push((env.render_camera("overview", 320, 240)?, format!("{:.1} s", frame as f64 / 30.0)));
-        }
-        let action = agent.chunk(&obs)?[0];
-        let step = env.step(&action)?;
-        obs = step.observation;
-        frame += 1;
-        if step.done || agent.0.finished() {
-            break;
-        }
+    let ego_size = (IMAGE_SIZE as u32, IMAGE_SIZE as u32);
+    for (name, frames, (width, height), columns) in [("ego.png", &ego, ego_size, 6), ("filmstrip.png", &overview, (320, 240), 5)] {
+        let tiles: Vec<Tile> = frames.iter().map(|(t, rgb)| Tile { rgb, width, height, label: format!("{t:.1} s") }).collect();
+        wbwam_viz::save_png(&image_grid(&tiles, columns)?, &out.join(name))?;
     }
-    ego.push((obs.image.clone().unwrap_or_default(), format!("{:.1} s", frame as f64 / 30.0)));
-    overview.push((env.render_camera("overview", 320, 240)?, format!("{:.1} s", frame as f64 / 30.0)));
-    let e = env.evaluate();
-    wbwam_viz::save_png(&image_grid(&tiles(&ego, IMAGE_SIZE as u32, IMAGE_SIZE as u32), 6)?, &out.join("ego.png"))?;
-    wbwam_viz::save_png(&image_grid(&tiles(&overview, 320, 240), 5)?, &out.join("filmstrip.png"))?;
-    let names: Vec<String> = task
+    let reached: Vec<String> = task
         .milestones()
         .iter()
         .zip(&e.milestones.reached)
-        .map(|((n, _), r)| match r {
-            Some(t) => format!("{n} at {t:.1} s"),
-            None => format!("{n} not reached"),
-        })
+        .map(|((n, _), r)| r.map_or(format!("{n} not reached"), |t| format!("{n} at {t:.1} s")))
         .collect();
-    println!("{} seed {seed}: {} / {} points ({}){}", task.name(), e.points, task.max_points(), names.join(", "), if e.fell { ", fell" } else { "" });
+    println!("{} seed {seed}: {} / {} points ({}){}", task.name(), e.points, task.max_points(), reached.join(", "), if e.fell { ", fell" } else { "" });
     println!("wrote {} and {}", out.join("ego.png").display(), out.join("filmstrip.png").display());
     Ok(())
 }
 
-fn tiles(v: &[(Vec<u8>, String)], width: u32, height: u32) -> Vec<Tile<'_>> {
-    v.iter().map(|(rgb, l)| Tile { rgb, width, height, label: l.clone() }).collect()
-}
-
 fn make_agent(task: TaskKind, policy: &str) -> Result<(Box<dyn Agent>, String)> {
     if policy == "expert" {
-        return Ok((Box::new(ExpertAgent(Expert::new(g1()?))), "expert".into()));
+        let model = wbwam_robot::builtin::model_by_name("g1-hw").expect("g1-hw is built in")?;
+        return Ok((Box::new(ExpertAgent(Expert::new(model))), "expert".into()));
     }
     if policy == "static" {
         return Ok((Box::new(StaticAgent), "static".into()));
     }
     if let Some(dir) = policy.strip_prefix("replay:") {
-        let episodes = wbwam_sim::demos::read_actions(Path::new(dir))?;
+        let dir = dir.replace("{task}", task.name());
+        let episodes = wbwam_sim::demos::read_actions(Path::new(&dir), task)?;
         if episodes.is_empty() {
-            bail!("{dir} holds no {} demonstrations to replay", task.name());
+            bail!("{dir} holds no demonstrations to replay");
         }
         return Ok((Box::new(ReplayAgent::new(episodes)), "replay".into()));
     }
     if policy.starts_with("ws://") {
         let client = wbwam_policy::WebsocketPolicy::connect(policy, wbwam_policy::ConnectOptions::default())?;
-        return Ok((Box::new(PolicyAgent(client)), policy.to_string()));
+        return Ok((Box::new(PolicyAgent::new(client)), policy.to_string()));
     }
     bail!("unknown --policy {policy:?}: use expert, static, replay:DATASET_DIR or ws://HOST:PORT")
 }
@@ -184,57 +196,37 @@ fn make_agent(task: TaskKind, policy: &str) -> Result<(Box<dyn Agent>, String)> 
 fn eval_task(task: TaskKind, rollouts: usize, policy: &str, replan_every: usize, out: &Path, video: bool) -> Result<TaskSummary> {
     let (mut agent, name) = make_agent(task, policy)?;
     let mut env = Env::new(task, if video { ObsMode::Rgb } else { ObsMode::State })?;
-    let states = InitState::evaluation(task);
     let bar = ProgressBar::new(rollouts as u64);
     bar.set_style(ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} rollouts {elapsed}").expect("static template").progress_chars("=> "));
     bar.set_prefix(format!("{} / {name}", task.name()));
     let dir = out.join(task.name());
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let mut results = Vec::new();
-    for (k, init) in states.into_iter().take(rollouts).enumerate() {
-        let mut writer = if video {
-            let cfg = VideoConfig { width: IMAGE_SIZE as u32, height: IMAGE_SIZE as u32, fps: 30 };
-            Some(Mp4Writer::create(&dir.join(format!("rollout_{k:02}.mp4")), cfg)?)
-        } else {
-            None
-        };
-        let mut video_error = None;
-        let r = rollout(&mut env, agent.as_mut(), init, k, replan_every, |rgb| {
-            if let Some(w) = writer.as_mut() {
-                if let Err(e) = w.push_rgb(rgb) {
-                    video_error.get_or_insert(e);
-                }
-            }
-        })
-        .map_err(|e| anyhow::anyhow!("{} rollout {k}: {e}", task.name()))?;
-        if let Some(e) = video_error {
-            return Err(e.into());
-        }
-        if let Some(w) = writer {
-            w.finish()?;
-        }
-        results.push(r);
-        bar.inc(1);
-    }
+    let videos = video.then_some((dir.as_path(), name.as_str()));
+    let results = evaluate_task(&mut env, agent.as_mut(), rollouts, replan_every, videos, &|n| bar.set_position(n as u64)).with_context(|| format!("{} with {name}", task.name()))?;
     bar.finish_and_clear();
-    let json = serde_json::to_vec_pretty(&results)?;
-    write_atomically(&dir.join(format!("rollouts-{}.json", name.replace(['/', ':'], "_"))), &json)?;
+    write_file(&dir.join(format!("rollouts-{}.json", file_safe(&name))), &serde_json::to_vec_pretty(&results)?)?;
     Ok(summarize(task, &name, &results))
 }
 
+fn split(score: Option<f64>) -> String {
+    score.map_or("-".into(), |s| format!("{s:.1}"))
+}
+
 fn print_table(rows: &[TaskSummary]) {
-    println!("| task | policy | rollouts | score % | 95 % CI | milestones reached | support force mean / peak (% weight) | slip (cm/s) | falls | real-time factor |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("| task | policy | rollouts | score % | 95 % CI | seen / unseen % | milestones reached | support force mean / peak (% weight) | slip (cm/s) | falls | real-time factor |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for s in rows {
         let m: Vec<String> = s.milestone_rates.iter().map(|(n, r)| format!("{n} {:.0}%", 100.0 * r)).collect();
         println!(
-            "| {} | {} | {} | {:.1} | {:.1}-{:.1} | {} | {:.1} / {:.1} | {:.2} | {} | {:.1} |",
+            "| {} | {} | {} | {:.1} | {:.1}-{:.1} | {} / {} | {} | {:.1} / {:.1} | {:.2} | {} | {:.1} |",
             s.task,
             s.policy,
             s.rollouts,
             s.score,
             s.ci95[0],
             s.ci95[1],
+            split(s.score_by_split[0]),
+            split(s.score_by_split[1]),
             m.join(", "),
             s.support_force_pct[0],
             s.support_force_pct[1],

@@ -12,7 +12,7 @@ use wbwam_sim::task::TaskKind;
 #[derive(clap::Args)]
 pub struct DemosArgs {
     /// Task name (see `sim scene`).
-    pub task: String,
+    pub task: TaskKind,
     /// Successful episodes to write.
     #[arg(long, default_value_t = 100)]
     pub episodes: usize,
@@ -29,9 +29,7 @@ pub struct DemosArgs {
 
 /// Runs `wbwam sim demos`.
 pub fn run(args: &DemosArgs) -> Result<()> {
-    let Some(task) = TaskKind::parse(&args.task) else {
-        bail!("unknown task {:?}; tasks: {}", args.task, TaskKind::ALL.map(TaskKind::name).join(", "));
-    };
+    let task = args.task;
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
@@ -43,13 +41,14 @@ pub fn run(args: &DemosArgs) -> Result<()> {
     bar.finish_and_clear();
     let minutes = r.frames as f64 / 30.0 / 60.0;
     println!(
-        "{}: {} demonstrations ({} frames, {minutes:.1} min of motion) in {:.1} s with {} workers: {:.1} episodes/min, {:.0} frames/s",
+        "{}: {} demonstrations ({} frames, {minutes:.1} min of motion) in {:.1} s with {} workers: {:.1} demonstrations/min ({} episodes simulated), {:.0} frames/s",
         task.name(),
         r.episodes,
         r.frames,
         r.seconds,
         r.jobs,
-        r.attempted as f64 / r.seconds * 60.0,
+        r.episodes as f64 / r.seconds * 60.0,
+        r.simulated,
         r.frames as f64 / r.seconds
     );
     println!(

@@ -41,7 +41,9 @@ pub const NAMES: [&str; ACTION_DIM] = [
     "mode",
 ];
 
-/// Range of each dimension (arms and waist: the G1's hardware limits from Unitree's MJCF).
+/// Range of each dimension (arms and waist: the G1's hardware limits, copied from Unitree's MJCF;
+/// a test checks them against the model).
+#[allow(clippy::approx_constant)]
 pub const RANGES: [[f64; 2]; ACTION_DIM] = [
     [-3.0892, 2.6704],
     [-1.5882, 2.2515],

@@ -14,7 +14,7 @@
 //!   drops to [`KNEEL_HEIGHT`]; leaving kneel re-plants the feet where they are.
 //! - **Arms and waist** pass through from the command.
 
-use wbwam_motion::rotation::{add, norm, sub};
+use wbwam_motion::rotation::{add, sub};
 use wbwam_motion::Quat;
 use wbwam_robot::ik::{FrameTask, IkOptions, IkSolver};
 use wbwam_robot::kinematics::{forward, Pose, RobotState};
@@ -30,12 +30,14 @@ pub const FOOT_Z: f64 = 0.035;
 /// A standing foot off its nominal place by more than this takes a squaring step, m.
 pub const SQUARE_TOLERANCE: f64 = 0.04;
 /// Pelvis height when kneeling, m.
-pub const KNEEL_HEIGHT: f64 = 0.47;
+pub const KNEEL_HEIGHT: f64 = 0.38;
 /// Time to blend into or out of kneeling, s.
 pub const KNEEL_SECONDS: f64 = 1.2;
 /// Leg joints when kneeling (left then right: hip pitch, roll, yaw, knee, ankle pitch, roll), rad:
-/// thighs near vertical, shins on the floor, toes pointed.
-pub const KNEEL_LEGS: [f64; 12] = [-0.35, 0.05, 0.0, 1.92, 0.5, 0.0, -0.35, -0.05, 0.0, 1.92, 0.5, 0.0];
+/// with the pelvis pitched 0.6 rad forward (the kneeling expert's lean), thighs 0.8 rad forward of
+/// vertical (sitting back toward the heels), shins flat on the floor, toes pointed. The pelvis then
+/// sits 0.13 m ahead of the feet and the knees 0.18 m ahead of the pelvis.
+pub const KNEEL_LEGS: [f64; 12] = [-1.4, 0.05, 0.0, 2.45, 0.5, 0.0, -1.4, -0.05, 0.0, 2.45, 0.5, 0.0];
 
 /// Leg joints the IK starts from (knees bent, away from the straight-leg singularity), rad.
 const BENT_LEGS: [f64; 12] = [-0.3, 0.0, 0.0, 0.6, -0.3, 0.0, -0.3, 0.0, 0.0, 0.6, -0.3, 0.0];
@@ -101,8 +103,7 @@ impl LowLevel {
     /// A controller for the G1 model (Unitree's MJCF, hardware limits), standing at `(x, y, yaw)`
     /// with feet at the default stance, stepping at `dt` seconds per frame.
     pub fn new(model: RobotModel, start: [f64; 3], dt: f64) -> LowLevel {
-        let limits = model.joints.iter().map(|j| j.range.unwrap_or([-3.14, 3.14])).collect();
-        let ik = IkSolver::new(&model, limits);
+        let ik = IkSolver::new(&model, joint_limits(&model));
         let ik_state = RobotState::zero(&model);
         let body = |n: &str| model.body_index(n).expect("the G1 model has ankle roll links");
         let feet_bodies = [body("left_ankle_roll_link"), body("right_ankle_roll_link")];
@@ -278,11 +279,12 @@ impl LowLevel {
         }
         self.legs = BENT_LEGS;
     }
+}
 
-    /// Distance of the root target from a point, m (for experts that walk to a place).
-    pub fn root_distance(&self, to: [f64; 2]) -> f64 {
-        norm([to[0] - self.root[0], to[1] - self.root[1], 0.0])
-    }
+/// Each joint's range (every G1 joint states one; an unlimited joint gets a full turn), rad.
+pub fn joint_limits(model: &RobotModel) -> Vec<[f64; 2]> {
+    let pi = std::f64::consts::PI;
+    model.joints.iter().map(|j| j.range.unwrap_or([-pi, pi])).collect()
 }
 
 /// An angle wrapped into (-pi, pi].

@@ -24,44 +24,62 @@ use wbwam_robot::lerobot::{read_lerobot_columns, read_lerobot_info, DatasetSpec,
 use wbwam_video::{Mp4Writer, VideoConfig};
 
 use crate::action::{ACTION_DIM, NAMES};
-use crate::env::{Env, ObsMode, IMAGE_SIZE, STATE_DIM};
-use crate::eval::{Agent, ExpertAgent};
+use crate::env::{Env, ObsMode, SimError, IMAGE_SIZE, STATE_DIM};
+use crate::eval::{Agent, EvalError, ExpertAgent};
 use crate::expert::Expert;
-use crate::scene::g1_joints;
-use crate::task::{InitState, Layout, TaskKind};
+use crate::scene::{g1_joints, CONTROL_FPS};
+use crate::task::{InitState, Layout, TaskKind, COLORS};
 
 /// The video feature's key.
 pub const EGO_KEY: &str = "observation.images.ego";
+/// The `episodes.jsonl` field naming the wbwam task an episode demonstrates.
+pub const TASK_FIELD: &str = "wbwam_task";
 
 /// Generating or reading demonstrations failed.
 #[derive(Debug, Error)]
 pub enum DemoError {
-    /// The simulator failed.
+    /// An episode failed to run (not: the expert failed the task; that is counted).
     #[error("{task} seed {seed}: {source}")]
-    Sim {
+    Episode {
         /// Task name.
         task: &'static str,
         /// Episode seed.
         seed: u64,
         /// What failed.
-        source: Box<dyn std::error::Error + Send + Sync>,
+        source: EvalError,
     },
-    /// Writing or reading the dataset failed.
+    /// A worker could not start its simulator.
+    #[error("cannot start a {task} worker: {source}")]
+    Setup {
+        /// Task name.
+        task: &'static str,
+        /// What failed.
+        source: EvalError,
+    },
+    /// A staging file or folder could not be made.
+    #[error("cannot write {path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// What failed.
+        source: std::io::Error,
+    },
+    /// Writing the dataset failed.
     #[error(transparent)]
     Dataset(#[from] wbwam_robot::lerobot::LerobotWriteError),
     /// Reading the dataset failed.
     #[error(transparent)]
     Read(#[from] wbwam_robot::humanoid::HumanoidError),
-    /// The dataset has no usable action column.
+    /// The dataset's episodes do not fit the task or the action interface.
     #[error("{path}: {reason}")]
-    Actions {
-        /// Episode file.
+    Mismatch {
+        /// The file.
         path: PathBuf,
         /// What is wrong.
         reason: String,
     },
     /// The expert did not succeed often enough.
-    #[error("the expert succeeded in only {kept} of {attempted} {task} episodes; {wanted} were asked for")]
+    #[error("the expert succeeded in only {kept} of {attempted} {task} episodes (at most 3 seeds per episode asked for are tried); {wanted} were asked for")]
     TooFewSuccesses {
         /// Task name.
         task: &'static str,
@@ -84,10 +102,12 @@ pub struct DemoReport {
     pub root: PathBuf,
     /// Episodes written.
     pub episodes: usize,
-    /// Seeds run (successful or not).
+    /// Seeds up to the last one written (the expert's success rate is `episodes / attempted`).
     pub attempted: usize,
-    /// Failed episodes (not written).
+    /// Failed episodes among them (not written).
     pub failed: usize,
+    /// Episodes run in all, including those past the last one written (the throughput).
+    pub simulated: usize,
     /// Frames written.
     pub frames: usize,
     /// Wall seconds.
@@ -102,29 +122,28 @@ struct Staged {
     record: EpisodeRecord,
 }
 
-type Boxed = Box<dyn std::error::Error + Send + Sync>;
 
 /// Records one expert episode; `None` when the expert failed (no success before the time limit or a fall).
-fn record(task: TaskKind, seed: u64, env: &mut Env, agent: &mut ExpertAgent, staging: &Path) -> Result<Option<Staged>, Boxed> {
+fn record(task: TaskKind, seed: u64, env: &mut Env, agent: &mut ExpertAgent, staging: &Path) -> Result<Option<Staged>, EvalError> {
     let init = InitState::from_seed(task, seed);
     let variation = init.variation.clone();
     let n_objects = Layout::new(&init).scene.objects.len();
     let mut obs = env.reset_to(init)?;
     agent.reset(env, 0)?;
     let video_path = staging.join(format!("seed_{seed:07}.mp4"));
-    let mut video = Mp4Writer::create(&video_path, VideoConfig { width: IMAGE_SIZE as u32, height: IMAGE_SIZE as u32, fps: 30 })?;
+    let mut video = Mp4Writer::create(&video_path, VideoConfig { width: IMAGE_SIZE as u32, height: IMAGE_SIZE as u32, fps: CONTROL_FPS })?;
     let mut stats = ImageStats::new();
     let (mut state, mut action, mut env_state) = (Vec::new(), Vec::new(), Vec::new());
     loop {
         let a = agent.chunk(&obs)?[0];
-        let image = obs.image.as_deref().ok_or("rgb observation expected")?;
+        let image = obs.image.as_deref().ok_or(EvalError::NoImage { rollout: 0 })?;
         video.push_rgb(image)?;
-        stats.push_rgb(image, IMAGE_SIZE, IMAGE_SIZE)?;
+        stats.push_rgb(image, IMAGE_SIZE, IMAGE_SIZE).map_err(|e| EvalError::Io { path: video_path.clone(), source: std::io::Error::other(e.to_string()) })?;
         state.extend(obs.state.iter().map(|&v| v as f32));
         action.extend(a.iter().map(|&v| v as f32));
         for o in &obs.privileged.world.objects {
-            // Object pose: position, then quaternion x, y, z, w (the proprioception's order).
-            env_state.extend([o.pos[0], o.pos[1], o.pos[2], o.quat[1], o.quat[2], o.quat[3], o.quat[0]].map(|v| v as f32));
+            // Object pose: position, then quaternion x, y, z, w.
+            env_state.extend(o.pos.iter().chain(&o.quat).map(|&v| v as f32));
         }
         let step = env.step(&a)?;
         obs = step.observation;
@@ -132,7 +151,7 @@ fn record(task: TaskKind, seed: u64, env: &mut Env, agent: &mut ExpertAgent, sta
             break;
         }
     }
-    let e = env.evaluate();
+    let e = env.evaluate()?;
     if !e.success {
         drop(video);
         return Ok(None);
@@ -142,8 +161,9 @@ fn record(task: TaskKind, seed: u64, env: &mut Env, agent: &mut ExpertAgent, sta
     debug_assert_eq!(env_state.len(), frames * 7 * n_objects);
     let mut extra = Map::new();
     extra.insert("seed".into(), json!(seed));
-    extra.insert("variation".into(), serde_json::to_value(&variation)?);
-    extra.insert("split".into(), serde_json::to_value(variation.split())?);
+    extra.insert(TASK_FIELD.into(), json!(task.name()));
+    extra.insert("variation".into(), json!({"color": COLORS[variation.color].0, "shape": variation.shape, "container_shift": variation.container_shift}));
+    extra.insert("split".into(), json!(variation.split()));
     extra.insert("points".into(), json!(e.points));
     let columns = BTreeMap::from([
         ("observation.state".to_string(), state),
@@ -162,7 +182,7 @@ pub fn dataset_spec(task: TaskKind) -> Result<DatasetSpec, DemoError> {
     let objects = Layout::new(&InitState::from_seed(task, 0)).scene.objects;
     let env_names = objects.iter().flat_map(|o| ["x", "y", "z", "qx", "qy", "qz", "qw"].map(|c| format!("{}_{c}", o.name))).collect();
     Ok(DatasetSpec {
-        fps: 30,
+        fps: CONTROL_FPS,
         robot_type: "unitree_g1".into(),
         features: vec![
             FeatureSpec::float32("observation.state", state_names),
@@ -175,50 +195,53 @@ pub fn dataset_spec(task: TaskKind) -> Result<DatasetSpec, DemoError> {
 
 /// Generates `episodes` successful expert demonstrations of `task` into a LeRobot dataset at
 /// `out`, with `jobs` worker threads; `progress(successes)` is called as they come in.
+///
+/// Workers claim seeds in order and each finishes the seed it holds, so the finished seeds are
+/// always 0..n: once `episodes` of them succeeded, the first `episodes` successes in seed order
+/// are fixed, whatever the scheduling. At most `3 * episodes` seeds are tried.
 pub fn generate(task: TaskKind, episodes: usize, out: &Path, jobs: usize, overwrite: bool, progress: &(dyn Fn(usize) + Sync)) -> Result<DemoReport, DemoError> {
     let jobs = jobs.max(1);
     let mut writer = DatasetWriter::create(out, dataset_spec(task)?, overwrite)?;
     let staging = writer.partial_dir().join("staging");
-    std::fs::create_dir_all(&staging).map_err(|e| DemoError::Sim { task: task.name(), seed: 0, source: Box::new(e) })?;
-    // Seeds are claimed in order; claiming stops once the first `episodes` successes are known.
+    std::fs::create_dir_all(&staging).map_err(|source| DemoError::Io { path: staging.clone(), source })?;
     let max_attempts = (episodes * 3) as u64;
     let next = AtomicU64::new(0);
     let successes = AtomicUsize::new(0);
     let done: Mutex<BTreeMap<u64, Option<Staged>>> = Mutex::new(BTreeMap::new());
     let started = Instant::now();
     let first_error: Mutex<Option<DemoError>> = Mutex::new(None);
+    let fail = |e: DemoError| {
+        first_error.lock().expect("lock").get_or_insert(e);
+    };
     std::thread::scope(|s| {
         for _ in 0..jobs {
             s.spawn(|| {
-                let mut seed = 0;
-                let run = |seed: &mut u64| -> Result<(), Boxed> {
-                    let mut env = Env::new(task, ObsMode::Rgb)?;
-                    let mut agent = ExpertAgent(Expert::new(wbwam_robot::builtin::model_by_name("g1-hw").expect("built in")?));
-                    loop {
-                        if successes.load(Ordering::SeqCst) >= episodes || first_error.lock().expect("lock").is_some() {
-                            return Ok(());
-                        }
-                        *seed = next.fetch_add(1, Ordering::SeqCst);
-                        if *seed >= max_attempts {
-                            return Ok(());
-                        }
-                        let staged = record(task, *seed, &mut env, &mut agent, &staging)?;
-                        let mut map = done.lock().expect("lock");
-                        map.insert(*seed, staged);
-                        // Successes among the contiguous prefix of finished seeds decide when to stop.
-                        let mut n = 0;
-                        for (k, (&sd, st)) in map.iter().enumerate() {
-                            if sd != k as u64 {
-                                break;
-                            }
-                            n += usize::from(st.is_some());
-                        }
-                        successes.store(n, Ordering::SeqCst);
-                        progress(n.min(episodes));
-                    }
+                let setup = || -> Result<(Env, ExpertAgent), EvalError> {
+                    let model = wbwam_robot::builtin::model_by_name("g1-hw").expect("built in").map_err(|e| SimError::Robot(e.to_string()))?;
+                    Ok((Env::new(task, ObsMode::Rgb)?, ExpertAgent(Expert::new(model))))
                 };
-                if let Err(source) = run(&mut seed) {
-                    first_error.lock().expect("lock").get_or_insert(DemoError::Sim { task: task.name(), seed, source });
+                let (mut env, mut agent) = match setup() {
+                    Ok(v) => v,
+                    Err(source) => return fail(DemoError::Setup { task: task.name(), source }),
+                };
+                loop {
+                    if successes.load(Ordering::SeqCst) >= episodes || first_error.lock().expect("lock").is_some() {
+                        return;
+                    }
+                    let seed = next.fetch_add(1, Ordering::SeqCst);
+                    if seed >= max_attempts {
+                        return;
+                    }
+                    match record(task, seed, &mut env, &mut agent, &staging) {
+                        Ok(staged) => {
+                            let mut map = done.lock().expect("lock");
+                            let ok = staged.is_some();
+                            map.insert(seed, staged);
+                            let n = successes.fetch_add(usize::from(ok), Ordering::SeqCst) + usize::from(ok);
+                            progress(n.min(episodes));
+                        }
+                        Err(source) => return fail(DemoError::Episode { task: task.name(), seed, source }),
+                    }
                 }
             });
         }
@@ -227,7 +250,7 @@ pub fn generate(task: TaskKind, episodes: usize, out: &Path, jobs: usize, overwr
         return Err(e);
     }
     let map = done.into_inner().expect("lock");
-    let attempted = map.len();
+    let simulated = map.len();
     let (mut kept, mut failed, mut frames) = (0, 0, 0);
     for (_, staged) in map {
         match staged {
@@ -241,15 +264,16 @@ pub fn generate(task: TaskKind, episodes: usize, out: &Path, jobs: usize, overwr
                     let _ = std::fs::remove_file(&v.path);
                 }
             }
-            None => failed += 1,
+            None if kept < episodes => failed += 1,
+            None => {}
         }
     }
     let _ = std::fs::remove_dir_all(&staging);
     if kept < episodes {
-        return Err(DemoError::TooFewSuccesses { task: task.name(), kept, attempted, wanted: episodes });
+        return Err(DemoError::TooFewSuccesses { task: task.name(), kept, attempted: simulated, wanted: episodes });
     }
     let summary = writer.finish()?;
-    Ok(DemoReport { bytes: dir_size(&summary.root), root: summary.root, episodes: kept, attempted, failed, frames, seconds: started.elapsed().as_secs_f64(), jobs })
+    Ok(DemoReport { bytes: dir_size(&summary.root), root: summary.root, episodes: kept, attempted: kept + failed, failed, simulated, frames, seconds: started.elapsed().as_secs_f64(), jobs })
 }
 
 fn dir_size(path: &Path) -> u64 {
@@ -264,18 +288,27 @@ fn dir_size(path: &Path) -> u64 {
         .sum()
 }
 
-/// The `action` column of every episode of a demonstration dataset, in episode order.
-pub fn read_actions(root: &Path) -> Result<Vec<Vec<[f64; ACTION_DIM]>>, DemoError> {
+/// The `action` column of every episode of a demonstration dataset of `task`, in episode order.
+pub fn read_actions(root: &Path, task: TaskKind) -> Result<Vec<Vec<[f64; ACTION_DIM]>>, DemoError> {
     let info = read_lerobot_info(root)?;
+    let episodes_path = root.join("meta").join("episodes.jsonl");
+    let text = std::fs::read_to_string(&episodes_path).map_err(|source| DemoError::Io { path: episodes_path.clone(), source })?;
+    for (n, line) in text.lines().enumerate() {
+        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| DemoError::Mismatch { path: episodes_path.clone(), reason: format!("line {}: {e}", n + 1) })?;
+        let got = v.get(TASK_FIELD).and_then(|t| t.as_str()).unwrap_or("(none)");
+        if got != task.name() {
+            return Err(DemoError::Mismatch { path: episodes_path, reason: format!("line {}: episode of task {got}, not {}", n + 1, task.name()) });
+        }
+    }
     let mut out = Vec::new();
     for ep in wbwam_robot::lerobot::list_lerobot_episodes(root)? {
         let path = info.episode_path(ep)?;
         let cols = read_lerobot_columns(&path)?;
         let Some((dim, values)) = cols.float32.get("action") else {
-            return Err(DemoError::Actions { path, reason: "no action column".into() });
+            return Err(DemoError::Mismatch { path, reason: "no action column".into() });
         };
         if *dim != ACTION_DIM {
-            return Err(DemoError::Actions { path, reason: format!("action has {dim} values per frame, the interface has {ACTION_DIM}") });
+            return Err(DemoError::Mismatch { path, reason: format!("action has {dim} values per frame, the interface has {ACTION_DIM}") });
         }
         out.push(values.chunks_exact(ACTION_DIM).map(|r| std::array::from_fn(|i| r[i] as f64)).collect());
     }

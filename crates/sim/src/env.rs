@@ -44,6 +44,28 @@ pub enum SimError {
     /// The robot model did not load.
     #[error("robot model: {0}")]
     Robot(String),
+    /// The built scene lacks a named element the environment needs.
+    #[error("the scene has no {kind} named {name:?}")]
+    MissingName {
+        /// Element kind (body, site, camera, equality).
+        kind: &'static str,
+        /// Its name.
+        name: String,
+    },
+    /// `step`, `evaluate` or a render came before the first `reset`.
+    #[error("the environment has no episode: call reset first")]
+    NotReset,
+    /// An initial state of another task.
+    #[error("initial state of {got} given to a {expected} environment")]
+    TaskMismatch {
+        /// The environment's task.
+        expected: &'static str,
+        /// The initial state's task.
+        got: &'static str,
+    },
+    /// `step` after the episode ended.
+    #[error("the episode is over (success, fall or time limit): reset before stepping again")]
+    EpisodeOver,
 }
 
 /// Which observations a step produces.
@@ -154,7 +176,14 @@ struct Episode {
 }
 
 fn id(model: &MjModel, kind: MjtObjBase, name: &str) -> Result<usize, SimError> {
-    model.name_to_id(kind, name).ok_or_else(|| SimError::Robot(format!("scene lacks {name}")))
+    let label = match kind {
+        MjtObjBase::mjOBJ_BODY => "body",
+        MjtObjBase::mjOBJ_SITE => "site",
+        MjtObjBase::mjOBJ_CAMERA => "camera",
+        MjtObjBase::mjOBJ_EQUALITY => "equality",
+        _ => "element",
+    };
+    model.name_to_id(kind, name).ok_or_else(|| SimError::MissingName { kind: label, name: name.to_string() })
 }
 
 impl Env {
@@ -181,6 +210,10 @@ impl Env {
 
     /// Starts an episode from an explicit initial state.
     pub fn reset_to(&mut self, init: InitState) -> Result<Observation, SimError> {
+        if init.task != self.task {
+            return Err(SimError::TaskMismatch { expected: self.task.name(), got: init.task.name() });
+        }
+        self.support.reset();
         let layout = Layout::new(&init);
         let xml = build_scene(&layout.scene)?;
         let model = MjModel::from_xml_string(&xml).map_err(|e| SimError::Compile { task: self.task.name(), message: e.to_string() })?;
@@ -205,7 +238,8 @@ impl Env {
             welds,
             ego: id(m, MjtObjBase::mjOBJ_CAMERA, "ego")?,
         };
-        let mass: f64 = (1..=ids.hands[1].max(ids.knees[1])).map(|b| m.body_mass()[b]).sum::<f64>();
+        // The robot is the tree under the pelvis; objects are trees of their own.
+        let mass: f64 = (0..m.nbody() as usize).filter(|&b| m.body_rootid()[b] as usize == ids.pelvis).map(|b| m.body_mass()[b]).sum();
         let dt = 1.0 / crate::scene::CONTROL_HZ;
         let mut controller = LowLevel::new(self.robot.clone(), init.robot, dt);
         let targets = controller.update(&Command::default());
@@ -230,7 +264,6 @@ impl Env {
                     .map_err(|e| SimError::Render(e.to_string()))?,
             ),
         };
-        let last_feet = ids.feet.map(|b| xpos(&data, b));
         let mut ep = Episode {
             milestones: Milestones::new(self.task),
             init,
@@ -242,7 +275,7 @@ impl Env {
             support_log: SupportLog::default(),
             slip: 0.0,
             stance_time: 0.0,
-            last_feet,
+            last_feet: [[0.0; 3]; 2],
             frame: 0,
             done: false,
             fell: false,
@@ -254,6 +287,9 @@ impl Env {
         }
         ep.support_log = SupportLog::default();
         ep.data.set_time(0.0);
+        ep.data.forward();
+        // Slip is measured from where the feet stand once settled.
+        ep.last_feet = ep.ids.feet.map(|b| xpos(&ep.data, b));
         let obs = ep.observe(self.mode)?;
         self.episode = Some(ep);
         Ok(obs)
@@ -261,24 +297,30 @@ impl Env {
 
     /// Advances one control frame under a 34-D action.
     pub fn step(&mut self, action: &[f64; ACTION_DIM]) -> Result<Step, SimError> {
-        let ep = self.episode.as_mut().expect("reset before step");
+        let ep = self.episode.as_mut().ok_or(SimError::NotReset)?;
+        if ep.done {
+            return Err(SimError::EpisodeOver);
+        }
         let cmd = Command::from_vector(action);
         let targets = ep.controller.update(&cmd);
         ep.update_grasps(&cmd);
         ep.physics_frame(&targets, self.support.as_mut(), true);
+        // mj_step leaves body poses at the start of its last step: bring them up to qpos.
+        ep.data.forward();
         ep.frame += 1;
         let world = ep.world();
         let reached = ep.milestones.update(&ep.layout, &world);
         ep.fell = ep.fell || world.fallen();
-        ep.done = ep.fell || reached == ep.milestones.reached.len() || world.time >= self.task.time_limit();
+        let limit = (self.task.time_limit() * crate::scene::CONTROL_HZ).round() as usize;
+        ep.done = ep.fell || reached == ep.milestones.reached.len() || ep.frame >= limit;
         let observation = ep.observe(self.mode)?;
         Ok(Step { observation, done: ep.done })
     }
 
     /// The rollout so far, scored.
-    pub fn evaluate(&self) -> Evaluation {
-        let ep = self.episode.as_ref().expect("reset before evaluate");
-        Evaluation {
+    pub fn evaluate(&self) -> Result<Evaluation, SimError> {
+        let ep = self.episode.as_ref().ok_or(SimError::NotReset)?;
+        Ok(Evaluation {
             points: ep.milestones.points(self.task),
             success: ep.milestones.success(),
             milestones: ep.milestones.clone(),
@@ -287,7 +329,7 @@ impl Env {
             support: ep.support_log.clone(),
             slip: ep.slip,
             stance_time: ep.stance_time,
-        }
+        })
     }
 
     /// The current episode's initial state and layout.
@@ -302,7 +344,7 @@ impl Env {
 
     /// Renders the current state from a named camera (`ego` or `overview`) at `width` x `height`.
     pub fn render_camera(&mut self, camera: &str, width: usize, height: usize) -> Result<Vec<u8>, SimError> {
-        let ep = self.episode.as_mut().expect("reset before render");
+        let ep = self.episode.as_mut().ok_or(SimError::NotReset)?;
         let cam = id(ep.data.model(), MjtObjBase::mjOBJ_CAMERA, camera)?;
         let mut r = MjRenderer::builder()
             .width(width as u32)
@@ -315,11 +357,17 @@ impl Env {
         Ok(r.rgb_flat().ok_or_else(|| SimError::Render("no RGB buffer".into()))?.to_vec())
     }
 
-    /// The full `qpos` and `qvel` (robot first, then 7 / 6 per object), for determinism checks.
+    /// The full `qpos` and `qvel` (robot first, then 7 / 6 per object), for determinism checks;
+    /// empty before the first reset.
     pub fn physics_state(&self) -> (Vec<f64>, Vec<f64>) {
-        let ep = self.episode.as_ref().expect("reset before physics_state");
-        (ep.data.qpos().to_vec(), ep.data.qvel().to_vec())
+        self.episode.as_ref().map_or((Vec::new(), Vec::new()), |ep| (ep.data.qpos().to_vec(), ep.data.qvel().to_vec()))
     }
+}
+
+/// MuJoCo stores quaternions w, x, y, z; everything the environment hands out (proprioception,
+/// object poses, datasets, like Unitree's CSV) says x, y, z, w.
+pub fn xyzw(wxyz: &[f64]) -> [f64; 4] {
+    [wxyz[1], wxyz[2], wxyz[3], wxyz[0]]
 }
 
 fn xpos<M: mujoco_rs::wrappers::mj_model::traits::ModelType>(data: &MjData<M>, body: usize) -> [f64; 3] {
@@ -337,11 +385,12 @@ impl Episode {
         self.data.ctrl_mut()[..NJ].copy_from_slice(&targets.joints);
         let pelvis = self.ids.pelvis;
         for _ in 0..SUBSTEPS {
-            let v = &self.data.qvel()[0..6];
-            // The free joint's angular velocity is in the body frame: rotate it into the world.
-            let q = xquat(&self.data, pelvis);
+            // The free joint: qpos = position, quaternion w x y z; qvel = world linear velocity, then
+            // angular velocity in the body frame (rotated into the world here).
+            let (p, v) = (&self.data.qpos()[0..7], &self.data.qvel()[0..6]);
+            let q = Quat { w: p[3], x: p[4], y: p[5], z: p[6] };
             let state = PelvisState {
-                pose: Pose { pos: xpos(&self.data, pelvis), quat: q },
+                pose: Pose { pos: [p[0], p[1], p[2]], quat: q },
                 linear: [v[0], v[1], v[2]],
                 angular: q.rotate([v[3], v[4], v[5]]),
             };
@@ -398,16 +447,15 @@ impl Episode {
 
     /// Closes welds for closing grips near an object and opens them for open grips.
     fn update_grasps(&mut self, cmd: &Command) {
-        let held = self.held();
-        for h in 0..2 {
+        for (h, held) in self.held().into_iter().enumerate() {
             if !cmd.closed(h) {
-                if let Some(k) = held[h] {
+                if let Some(k) = held {
                     let e = self.ids.welds[k][h].expect("held through a weld");
                     self.data.eq_active_mut()[e] = false;
                 }
                 continue;
             }
-            if held[h].is_some() {
+            if held.is_some() {
                 continue;
             }
             let palm = self.palm(h);
@@ -449,7 +497,7 @@ impl Episode {
             .map(|(k, &b)| {
                 let q = xquat(&self.data, b);
                 let v = &qvel[ROBOT_NV + 6 * k..ROBOT_NV + 6 * k + 3];
-                ObjectState { pos: xpos(&self.data, b), quat: [q.w, q.x, q.y, q.z], speed: (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt() }
+                ObjectState { pos: xpos(&self.data, b), quat: [q.x, q.y, q.z, q.w], speed: (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt() }
             })
             .collect();
         WorldState {
@@ -475,8 +523,7 @@ impl Episode {
         let mut state = [0.0; STATE_DIM];
         state[..NJ].copy_from_slice(&qpos[7..ROBOT_NQ]);
         state[NJ..NJ + 3].copy_from_slice(&qpos[0..3]);
-        // MuJoCo stores w, x, y, z; the proprioception (like Unitree's CSV) says x, y, z, w.
-        state[NJ + 3..].copy_from_slice(&[qpos[4], qpos[5], qpos[6], qpos[3]]);
+        state[NJ + 3..].copy_from_slice(&xyzw(&qpos[3..7]));
         let pelvis = Pose { pos: xpos(&self.data, self.ids.pelvis), quat: xquat(&self.data, self.ids.pelvis) };
         Ok(Observation {
             frame: self.frame,

@@ -1,27 +1,84 @@
 //! The evaluator: rollouts from the committed evaluation states, scored by milestones.
 //!
 //! The paper's cadence is the default: the policy is queried for an action chunk, the first
-//! `replan_every` rows (32) run at 30 Hz, then it is queried again. Built-in baselines: the
-//! scripted expert (the ceiling; it is privileged and replans every frame), replay (demonstration
-//! `k`'s actions run open-loop from evaluation state `k`), static (hold the starting pose; the
-//! floor), and any [`wbwam_policy::Policy`] (in process, or an openpi-style server through
-//! [`wbwam_policy::WebsocketPolicy`]), which sees only the image, proprioception and instruction.
+//! `replan_every` rows ([`CHUNK_ROWS`]) run at 30 Hz, then it is queried again. Built-in baselines:
+//! the scripted expert (the ceiling; it is privileged and replans every frame), replay
+//! (demonstration `k`'s actions run open-loop from evaluation state `k`), static (hold the starting
+//! pose; the floor), and any [`wbwam_policy::Policy`] (in process, or an openpi-style server
+//! through [`wbwam_policy::WebsocketPolicy`]), which sees only the image, proprioception and
+//! instruction.
+
+use std::path::{Path, PathBuf};
 
 use serde::Serialize;
+use thiserror::Error;
 use wbwam_policy::{Observation as PolicyObservation, Policy, PolicyError, RgbImage};
+use wbwam_video::{Mp4Writer, VideoConfig, VideoError};
 
 use crate::action::{Command, ACTION_DIM};
-use crate::env::{Env, Evaluation, Observation, IMAGE_SIZE};
+use crate::env::{Env, Observation, SimError, IMAGE_SIZE};
 use crate::expert::Expert;
+use crate::scene::CONTROL_FPS;
 use crate::task::{score, InitState, TaskKind};
+
+/// Rows of an action chunk: one query plans 32 frames (about 1.07 s at 30 Hz), the paper's horizon.
+pub const CHUNK_ROWS: usize = 32;
+
+/// A rollout failed.
+#[derive(Debug, Error)]
+pub enum EvalError {
+    /// The simulator failed.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// The policy failed (or its server did).
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+    /// Writing the rollout video failed.
+    #[error(transparent)]
+    Video(#[from] VideoError),
+    /// A policy answered with no actions.
+    #[error("rollout {rollout}: the policy returned an empty action chunk at frame {frame}")]
+    EmptyChunk {
+        /// Rollout index.
+        rollout: usize,
+        /// Control frame of the query.
+        frame: usize,
+    },
+    /// A policy answered with NaN or infinity.
+    #[error("rollout {rollout}: action row {row}, dimension {dim} is {value} (not finite)")]
+    NonFinite {
+        /// Rollout index.
+        rollout: usize,
+        /// Row of the chunk.
+        row: usize,
+        /// Action dimension.
+        dim: usize,
+        /// The value.
+        value: f32,
+    },
+    /// An observation lacked the image the caller records.
+    #[error("rollout {rollout}: the environment renders no image (state mode) but a video was asked for")]
+    NoImage {
+        /// Rollout index.
+        rollout: usize,
+    },
+    /// Writing a result file failed.
+    #[error("cannot write {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        source: std::io::Error,
+    },
+}
 
 /// Something that produces actions for a rollout.
 pub trait Agent {
-    /// Prepares for a rollout from `init` (the environment is already reset to it).
-    fn reset(&mut self, env: &Env, rollout: usize) -> Result<(), PolicyError>;
-    /// The next action chunk (rows of 34-D actions) for an observation.
-    fn chunk(&mut self, obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, PolicyError>;
-    /// Rows of a chunk to execute before querying again (`None`: the default cadence).
+    /// Prepares for rollout `rollout` (the environment is already reset to its initial state).
+    fn reset(&mut self, env: &Env, rollout: usize) -> Result<(), EvalError>;
+    /// The next action chunk (at least one row of 34-D actions) for an observation.
+    fn chunk(&mut self, obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, EvalError>;
+    /// Rows of a chunk to execute before querying again (`None`: the caller's cadence).
     fn replan_every(&self) -> Option<usize> {
         None
     }
@@ -31,12 +88,12 @@ pub trait Agent {
 pub struct ExpertAgent(pub Expert);
 
 impl Agent for ExpertAgent {
-    fn reset(&mut self, env: &Env, _rollout: usize) -> Result<(), PolicyError> {
-        let (init, layout) = env.layout().expect("reset before the agent");
+    fn reset(&mut self, env: &Env, _rollout: usize) -> Result<(), EvalError> {
+        let (init, layout) = env.layout().ok_or(SimError::NotReset)?;
         self.0.reset(layout, init.robot);
         Ok(())
     }
-    fn chunk(&mut self, obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, PolicyError> {
+    fn chunk(&mut self, obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, EvalError> {
         Ok(vec![self.0.act(obs)])
     }
     fn replan_every(&self) -> Option<usize> {
@@ -48,11 +105,11 @@ impl Agent for ExpertAgent {
 pub struct StaticAgent;
 
 impl Agent for StaticAgent {
-    fn reset(&mut self, _env: &Env, _rollout: usize) -> Result<(), PolicyError> {
+    fn reset(&mut self, _env: &Env, _rollout: usize) -> Result<(), EvalError> {
         Ok(())
     }
-    fn chunk(&mut self, _obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, PolicyError> {
-        Ok(vec![Command::default().to_vector(); 32])
+    fn chunk(&mut self, _obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, EvalError> {
+        Ok(vec![Command::default().to_vector(); CHUNK_ROWS])
     }
 }
 
@@ -71,13 +128,13 @@ impl ReplayAgent {
 }
 
 impl Agent for ReplayAgent {
-    fn reset(&mut self, _env: &Env, rollout: usize) -> Result<(), PolicyError> {
+    fn reset(&mut self, _env: &Env, rollout: usize) -> Result<(), EvalError> {
         self.current = self.episodes.get(rollout % self.episodes.len().max(1)).cloned().unwrap_or_default();
         self.cursor = 0;
         Ok(())
     }
-    fn chunk(&mut self, _obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, PolicyError> {
-        let end = (self.cursor + 32).min(self.current.len());
+    fn chunk(&mut self, _obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, EvalError> {
+        let end = (self.cursor + CHUNK_ROWS).min(self.current.len());
         let mut rows = self.current[self.cursor..end].to_vec();
         self.cursor = end;
         if rows.is_empty() {
@@ -88,14 +145,22 @@ impl Agent for ReplayAgent {
 }
 
 /// Any policy speaking the wbwam policy protocol (image, proprioception, instruction in; chunk out).
-pub struct PolicyAgent<P: Policy>(pub P);
+pub struct PolicyAgent<P: Policy>(pub P, usize);
+
+impl<P: Policy> PolicyAgent<P> {
+    /// Wraps a policy.
+    pub fn new(policy: P) -> Self {
+        PolicyAgent(policy, 0)
+    }
+}
 
 impl<P: Policy> Agent for PolicyAgent<P> {
-    fn reset(&mut self, _env: &Env, _rollout: usize) -> Result<(), PolicyError> {
+    fn reset(&mut self, _env: &Env, rollout: usize) -> Result<(), EvalError> {
         self.0.reset();
+        self.1 = rollout;
         Ok(())
     }
-    fn chunk(&mut self, obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, PolicyError> {
+    fn chunk(&mut self, obs: &Observation) -> Result<Vec<[f64; ACTION_DIM]>, EvalError> {
         let image = match &obs.image {
             Some(rgb) => Some(RgbImage::new(IMAGE_SIZE, IMAGE_SIZE, rgb.clone())?),
             None => None,
@@ -103,9 +168,14 @@ impl<P: Policy> Agent for PolicyAgent<P> {
         let query = PolicyObservation { image, state: obs.state.iter().map(|&v| v as f32).collect(), prompt: obs.instruction.clone() };
         let chunk = self.0.infer(&query)?;
         if chunk.dim() != ACTION_DIM {
-            return Err(PolicyError::ActionShape { key: "actions".into(), shape: vec![chunk.horizon(), chunk.dim()] });
+            return Err(PolicyError::ActionShape { key: "actions".into(), shape: vec![chunk.horizon(), chunk.dim()] }.into());
         }
-        Ok(chunk.rows().map(|r| std::array::from_fn(|i| if r[i].is_finite() { r[i] as f64 } else { f64::NAN })).collect())
+        for (row, r) in chunk.rows().enumerate() {
+            if let Some(dim) = r.iter().position(|v| !v.is_finite()) {
+                return Err(EvalError::NonFinite { rollout: self.1, row, dim, value: r[dim] });
+            }
+        }
+        Ok(chunk.rows().map(|r| std::array::from_fn(|i| r[i] as f64)).collect())
     }
 }
 
@@ -138,8 +208,9 @@ pub struct RolloutResult {
     pub slip_cm_per_s: f64,
 }
 
-/// Runs one rollout from `init`; `frames` receives each egocentric image (rgb mode).
-pub fn rollout(env: &mut Env, agent: &mut dyn Agent, init: InitState, index: usize, replan_every: usize, mut frames: impl FnMut(&[u8])) -> Result<RolloutResult, Box<dyn std::error::Error + Send + Sync>> {
+/// Runs one rollout from `init` with `replan_every` rows per query; `frames` receives each
+/// egocentric image (rgb mode), the initial one included.
+pub fn rollout(env: &mut Env, agent: &mut dyn Agent, init: InitState, index: usize, replan_every: usize, mut frames: impl FnMut(&[u8])) -> Result<RolloutResult, EvalError> {
     let wall = std::time::Instant::now();
     let seed = init.seed;
     let split = init.variation.split();
@@ -151,6 +222,9 @@ pub fn rollout(env: &mut Env, agent: &mut dyn Agent, init: InitState, index: usi
     let every = agent.replan_every().unwrap_or(replan_every).max(1);
     'episode: loop {
         let chunk = agent.chunk(&obs)?;
+        if chunk.is_empty() {
+            return Err(EvalError::EmptyChunk { rollout: index, frame: obs.frame });
+        }
         for action in chunk.iter().take(every) {
             let step = env.step(action)?;
             obs = step.observation;
@@ -162,7 +236,7 @@ pub fn rollout(env: &mut Env, agent: &mut dyn Agent, init: InitState, index: usi
             }
         }
     }
-    let e: Evaluation = env.evaluate();
+    let e = env.evaluate()?;
     let weight = env.robot_weight();
     Ok(RolloutResult {
         rollout: index,
@@ -180,6 +254,82 @@ pub fn rollout(env: &mut Env, agent: &mut dyn Agent, init: InitState, index: usi
     })
 }
 
+/// Runs `rollouts` rollouts of `task` from its committed evaluation states; with `videos`, writes
+/// `rollout_KK_{policy}.mp4` (egocentric, 30 fps) there. `progress(done)` follows along.
+pub fn evaluate_task(
+    env: &mut Env,
+    agent: &mut dyn Agent,
+    rollouts: usize,
+    replan_every: usize,
+    videos: Option<(&Path, &str)>,
+    progress: &dyn Fn(usize),
+) -> Result<Vec<RolloutResult>, EvalError> {
+    let mut results = Vec::new();
+    for (k, init) in InitState::evaluation(env.task()).into_iter().take(rollouts).enumerate() {
+        let mut writer = match videos {
+            Some((dir, policy)) => {
+                let cfg = VideoConfig { width: IMAGE_SIZE as u32, height: IMAGE_SIZE as u32, fps: CONTROL_FPS };
+                Some(Mp4Writer::create(&dir.join(format!("rollout_{k:02}_{}.mp4", file_safe(policy))), cfg)?)
+            }
+            None => None,
+        };
+        let mut video_error = None;
+        let r = rollout(env, agent, init, k, replan_every, |rgb| {
+            if let Some(w) = writer.as_mut() {
+                if let Err(e) = w.push_rgb(rgb) {
+                    video_error.get_or_insert(e);
+                }
+            }
+        })?;
+        if let Some(e) = video_error {
+            return Err(e.into());
+        }
+        if let Some(w) = writer {
+            w.finish()?;
+        }
+        results.push(r);
+        progress(results.len());
+    }
+    if videos.is_some() && results.is_empty() {
+        return Err(EvalError::NoImage { rollout: 0 });
+    }
+    Ok(results)
+}
+
+/// A policy name as a file-name part (`ws://host:8000` -> `ws___host_8000`).
+pub fn file_safe(name: &str) -> String {
+    name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect()
+}
+
+/// Pictures of one expert episode: egocentric and overview frames every `every` control frames
+/// (and the last), with the episode's scoring.
+pub fn expert_pictures(task: TaskKind, seed: u64, every: usize, overview: (usize, usize)) -> Result<(Vec<(f64, Vec<u8>)>, Vec<(f64, Vec<u8>)>, crate::env::Evaluation), EvalError> {
+    let mut env = Env::new(task, crate::env::ObsMode::Rgb)?;
+    let model = wbwam_robot::builtin::model_by_name("g1-hw").expect("built in").map_err(|e| SimError::Robot(e.to_string()))?;
+    let mut agent = ExpertAgent(Expert::new(model));
+    let mut obs = env.reset_to(InitState::from_seed(task, seed))?;
+    agent.reset(&env, 0)?;
+    let (mut ego, mut over) = (Vec::new(), Vec::new());
+    let every = every.max(1);
+    let mut done = false;
+    loop {
+        let last = done || agent.0.finished();
+        if obs.frame % every == 0 || last {
+            let t = obs.frame as f64 / crate::scene::CONTROL_HZ;
+            ego.push((t, obs.image.clone().ok_or(EvalError::NoImage { rollout: 0 })?));
+            over.push((t, env.render_camera("overview", overview.0, overview.1)?));
+        }
+        if last {
+            break;
+        }
+        let action = agent.chunk(&obs)?[0];
+        let step = env.step(&action)?;
+        obs = step.observation;
+        done = step.done;
+    }
+    Ok((ego, over, env.evaluate()?))
+}
+
 /// The per-task summary of a set of rollouts.
 #[derive(Clone, Debug, Serialize)]
 pub struct TaskSummary {
@@ -193,6 +343,8 @@ pub struct TaskSummary {
     pub score: f64,
     /// 95 % confidence interval of the score (normal approximation over rollouts), %.
     pub ci95: [f64; 2],
+    /// Score on the seen and on the unseen variations (`None` without such rollouts), %.
+    pub score_by_split: [Option<f64>; 2],
     /// Fraction of rollouts that reached each milestone.
     pub milestone_rates: Vec<(String, f64)>,
     /// Mean support force over rollouts, % of body weight; and the largest peak.
@@ -220,6 +372,10 @@ pub fn summarize(task: TaskKind, policy: &str, results: &[RolloutResult]) -> Tas
         .enumerate()
         .map(|(m, (name, _))| (name.to_string(), results.iter().filter(|r| r.milestones[m].is_some()).count() as f64 / n))
         .collect();
+    let split_score = |split: crate::task::Split| {
+        let p: Vec<f64> = results.iter().filter(|r| r.split == split).map(|r| r.points).collect();
+        (!p.is_empty()).then(|| score(&p, max))
+    };
     let sim: f64 = results.iter().map(|r| r.sim_seconds).sum();
     let wall: f64 = results.iter().map(|r| r.wall_seconds).sum();
     TaskSummary {
@@ -228,6 +384,7 @@ pub fn summarize(task: TaskKind, policy: &str, results: &[RolloutResult]) -> Tas
         rollouts: results.len(),
         score: s,
         ci95: [(s - half).max(0.0), (s + half).min(100.0)],
+        score_by_split: [split_score(crate::task::Split::Seen), split_score(crate::task::Split::Unseen)],
         milestone_rates,
         support_force_pct: [results.iter().map(|r| r.support_force_pct[0]).sum::<f64>() / n, results.iter().map(|r| r.support_force_pct[1]).fold(0.0, f64::max)],
         slip_cm_per_s: results.iter().map(|r| r.slip_cm_per_s).sum::<f64>() / n,
@@ -259,14 +416,24 @@ mod tests {
 
     #[test]
     fn summary_score_rates_and_interval() {
-        let rs = vec![result(15.0, vec![Some(1.0), Some(2.0), Some(3.0)]), result(5.0, vec![Some(1.0), None, None]), result(0.0, vec![None, None, None])];
+        let mut rs = vec![result(15.0, vec![Some(1.0), Some(2.0), Some(3.0)]), result(5.0, vec![Some(1.0), None, None]), result(0.0, vec![None, None, None])];
+        rs[2].split = crate::task::Split::Unseen;
         let s = summarize(TaskKind::BoxTransfer, "t", &rs);
         assert!((s.score - 100.0 * 20.0 / 45.0).abs() < 1e-9);
         assert_eq!(s.milestone_rates[0].1, 2.0 / 3.0);
         assert_eq!(s.milestone_rates[2].1, 1.0 / 3.0);
-        // Per-rollout scores 100, 33.3, 0: sample sd 50.9, half-width 1.96 * 50.9 / sqrt(3) = 57.6.
+        // Per-rollout scores 100, 33.3, 0: sample sd 50.9, half-width 1.96 * 50.9 / sqrt(3) = 57.6,
+        // clipped to [0, 100].
         assert!((s.ci95[1] - 100.0).abs() < 1e-9);
         assert!(s.ci95[0] == 0.0);
         assert!((s.real_time_factor - 5.0).abs() < 1e-12);
+        assert!((s.score_by_split[0].unwrap() - 100.0 * 20.0 / 30.0).abs() < 1e-9);
+        assert_eq!(s.score_by_split[1], Some(0.0));
+        // Scores 60, 40, 60, 40 of 15 points: mean 50, sample sd 11.547, half-width 11.316.
+        let rs: Vec<RolloutResult> = [9.0, 6.0, 9.0, 6.0].iter().map(|&p| result(p, vec![Some(1.0), None, None])).collect();
+        let s = summarize(TaskKind::BoxTransfer, "t", &rs);
+        assert!((s.score - 50.0).abs() < 1e-9);
+        assert!((s.ci95[0] - (50.0 - 11.316_065)).abs() < 1e-4, "{:?}", s.ci95);
+        assert!((s.ci95[1] - (50.0 + 11.316_065)).abs() < 1e-4);
     }
 }

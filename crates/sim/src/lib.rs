@@ -5,6 +5,7 @@
 //! This crate links MuJoCo 3.17.0 (`scripts/setup-mujoco.sh`); nothing else in the workspace does.
 
 pub mod action;
+pub mod bench;
 pub mod controller;
 pub mod demos;
 pub mod env;

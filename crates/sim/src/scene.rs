@@ -30,10 +30,13 @@ pub const G1_XML: &str = include_str!("../../../assets/robots/unitree_g1/g1_29do
 
 /// Physics timestep, seconds.
 pub const TIMESTEP: f64 = 1.0 / 600.0;
-/// Control rate, Hz.
-pub const CONTROL_HZ: f64 = 30.0;
+/// Control rate, Hz (also the frame rate of every video and dataset).
+pub const CONTROL_FPS: u32 = 30;
+/// Control rate, Hz, as a float.
+pub const CONTROL_HZ: f64 = CONTROL_FPS as f64;
 /// Physics steps per control frame.
 pub const SUBSTEPS: usize = 20;
+const _: () = assert!(SUBSTEPS as u32 * CONTROL_FPS == 600, "20 steps of 1/600 s make one 30 Hz frame");
 /// Number of robot joints.
 pub const NJ: usize = 29;
 /// `qpos` entries of the robot (free joint 7 + joints).
@@ -211,6 +214,7 @@ pub fn build_scene(spec: &SceneSpec) -> Result<String, SceneError> {
     let _ = writeln!(x, "  <asset>");
     let _ = writeln!(x, "    <texture type=\"2d\" name=\"floor\" builtin=\"checker\" rgb1=\"0.55 0.55 0.5\" rgb2=\"0.45 0.45 0.42\" width=\"256\" height=\"256\"/>");
     let _ = writeln!(x, "    <material name=\"floor\" texture=\"floor\" texrepeat=\"8 8\" texuniform=\"true\" reflectance=\"0\"/>");
+    let _ = writeln!(x, "    <texture type=\"skybox\" builtin=\"gradient\" rgb1=\"0.75 0.8 0.86\" rgb2=\"0.35 0.4 0.48\" width=\"64\" height=\"64\"/>");
     let _ = writeln!(x, "  </asset>");
     let _ = writeln!(x, "  <worldbody>");
     let _ = writeln!(x, "    <light pos=\"0 0 4\" dir=\"0 0 -1\" directional=\"true\" castshadow=\"false\" diffuse=\"0.6 0.6 0.6\"/>");

@@ -4,8 +4,8 @@
 //! or locomotion policy exists, a [`PelvisSupport`] applies an external wrench to the pelvis that
 //! pulls it toward the commanded root pose. The wrench is logged every physics step and reported
 //! as a realism figure: the more of the body weight it carries, the less the result says about a
-//! real robot. A real controller replaces it by implementing the trait with a zero wrench and
-//! producing the leg torques itself.
+//! real robot. A balance controller replaces it through the trait; one that balances with the legs
+//! alone returns a zero wrench.
 
 use wbwam_motion::rotation::{scale, sub};
 use wbwam_motion::{Quat, Vec3};
@@ -36,6 +36,8 @@ pub struct Wrench {
 pub trait PelvisSupport {
     /// The wrench for this physics step.
     fn wrench(&mut self, target: &Pose, pelvis: &PelvisState) -> Wrench;
+    /// Forgets any state before a new episode.
+    fn reset(&mut self) {}
 }
 
 /// A spring-damper toward the target: `F = kp (p* - p) - kd v`, `T = kr log(q* q^-1) - kw w`.
@@ -116,7 +118,7 @@ impl SupportLog {
     }
 }
 
-/// Identity orientation helper for targets that only set yaw.
+/// A rotation about the world's vertical by `yaw` radians (heading targets).
 pub fn yaw_quat(yaw: f64) -> Quat {
     Quat::from_axis_angle_parts([0.0, 0.0, 1.0], yaw)
 }

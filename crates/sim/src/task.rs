@@ -88,6 +88,18 @@ impl TaskKind {
     }
 }
 
+/// A task name that is none of [`TaskKind::ALL`].
+#[derive(Debug, thiserror::Error)]
+#[error("unknown task {0:?}; tasks: box-transfer, toy-pickup, kneeling-toy-storage, toy-transfer")]
+pub struct UnknownTask(pub String);
+
+impl std::str::FromStr for TaskKind {
+    type Err = UnknownTask;
+    fn from_str(s: &str) -> Result<TaskKind, UnknownTask> {
+        TaskKind::parse(s).ok_or_else(|| UnknownTask(s.to_string()))
+    }
+}
+
 /// Colours of the variations.
 pub const COLORS: [(&str, [f64; 4]); 5] = [
     ("red", [0.85, 0.15, 0.12, 1.0]),
@@ -171,7 +183,7 @@ impl InitState {
     /// The initial state of `seed`; demonstration seeds draw seen variations, evaluation seeds
     /// ([`EVAL_SEED_BASE`] and up) alternate seen and unseen.
     pub fn from_seed(task: TaskKind, seed: u64) -> InitState {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (task as u64) << 56);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ ((task as u64) << 56));
         let split = if seed >= EVAL_SEED_BASE && (seed - EVAL_SEED_BASE) % 2 == 1 { Split::Unseen } else { Split::Seen };
         let mut variation = Variation::sample(&mut rng, split);
         if task == TaskKind::BoxTransfer {
@@ -217,6 +229,8 @@ pub struct Zone {
     pub floor: f64,
     /// Top of the container walls (the surface plus a margin for open zones), m.
     pub rim: f64,
+    /// A container: an object counts only fully inside its walls, below the rim.
+    pub walls: bool,
 }
 
 impl Zone {
@@ -257,7 +271,7 @@ fn container(name: &str, center: [f64; 2], inner: [f64; 2], base: f64, wall: f64
     for (k, (dx, dy, hx, hy)) in [(inner[0] + t, 0.0, t, inner[1] + t), (-inner[0] - t, 0.0, t, inner[1] + t), (0.0, inner[1] + t, inner[0] + t, t), (0.0, -inner[1] - t, inner[0] + t, t)].into_iter().enumerate() {
         v.push(StaticBox { name: format!("{name}_wall{k}"), pos: [cx + dx, cy + dy, base + h], half: [hx, hy, h], rgba: BIN });
     }
-    (v, Zone { center, half: inner, floor: base + t, rim: base + wall })
+    (v, Zone { center, half: inner, floor: base + t, rim: base + wall, walls: true })
 }
 
 fn toy(name: &str, v: &Variation, pos: [f64; 3], hands: Vec<Hand>) -> ObjectSpec {
@@ -266,12 +280,10 @@ fn toy(name: &str, v: &Variation, pos: [f64; 3], hands: Vec<Hand>) -> ObjectSpec
         Shape::Cylinder => [0.025, 0.03, 0.0],
         Shape::Sphere => [0.028, 0.0, 0.0],
     };
-    let half_height = match v.shape {
-        Shape::Cube => 0.025,
-        Shape::Cylinder => 0.03,
-        Shape::Sphere => 0.028,
-    };
-    ObjectSpec { name: name.into(), shape: v.shape, size, mass: 0.15, rgba: COLORS[v.color].1, pos: [pos[0], pos[1], pos[2] + half_height + 0.001], hands }
+    let mut o = ObjectSpec { name: name.into(), shape: v.shape, size, mass: 0.15, rgba: COLORS[v.color].1, pos, hands };
+    // Resting 1 mm above its surface.
+    o.pos[2] += half_height(&o) + 0.001;
+    o
 }
 
 /// Half height of an object above its centre, m.
@@ -280,6 +292,14 @@ pub fn half_height(o: &ObjectSpec) -> f64 {
         Shape::Cube => o.size[2],
         Shape::Cylinder => o.size[1],
         Shape::Sphere => o.size[0],
+    }
+}
+
+/// Largest horizontal extent of an object from its centre, upright, m.
+pub fn half_width(o: &ObjectSpec) -> f64 {
+    match o.shape {
+        Shape::Cube => o.size[0].hypot(o.size[1]),
+        Shape::Cylinder | Shape::Sphere => o.size[0],
     }
 }
 
@@ -311,7 +331,7 @@ impl Layout {
                 Layout {
                     task: init.task,
                     scene: SceneSpec { statics, objects: vec![bx] },
-                    goal: Zone { center: [0.5, 0.95 + shift], half: [0.12, 0.15], floor: top, rim: top + 0.2 },
+                    goal: Zone { center: [0.5, 0.95 + shift], half: [0.12, 0.15], floor: top, rim: top + 0.2, walls: false },
                     start_surface: vec![top],
                     instruction: format!("carry the {color} box to the other table"),
                 }
@@ -368,7 +388,7 @@ impl Layout {
 pub struct ObjectState {
     /// Centre, m.
     pub pos: [f64; 3],
-    /// Orientation (w, x, y, z).
+    /// Orientation, quaternion x, y, z, w ([`crate::env::xyzw`]).
     pub quat: [f64; 4],
     /// Speed of the centre, m/s.
     pub speed: f64,
@@ -408,26 +428,45 @@ fn lifted(layout: &Layout, w: &WorldState, k: usize, by: f64) -> bool {
     w.objects[k].pos[2] - half_height(o) > layout.start_surface[k] + by
 }
 
+/// Released, at rest (below 0.1 m/s) and on the goal: for a container wholly inside its walls
+/// with its bottom below the rim; for an open zone with its centre over the zone and its bottom
+/// within 2 cm of the surface.
 fn placed(layout: &Layout, w: &WorldState, k: usize) -> bool {
     let s = &w.objects[k];
+    let o = &layout.scene.objects[k];
     let g = &layout.goal;
-    !w.is_held(k) && g.contains_xy(s.pos, 0.02) && s.pos[2] < g.rim + 0.03 && s.pos[2] > g.floor - 0.02 && s.speed < 0.1
+    let bottom = s.pos[2] - half_height(o);
+    let inside = if g.walls {
+        g.contains_xy(s.pos, -half_width(o)) && bottom < g.rim && bottom > g.floor - 0.01
+    } else {
+        g.contains_xy(s.pos, 0.0) && (bottom - g.floor).abs() < 0.02
+    };
+    !w.is_held(k) && inside && s.speed < 0.1
+}
+
+/// Some object not yet placed is held and lifted, while `placed_before` others are placed.
+fn grasp_next(layout: &Layout, w: &WorldState, placed_before: usize) -> bool {
+    let n = w.objects.len();
+    let done: Vec<bool> = (0..n).map(|k| placed(layout, w, k)).collect();
+    done.iter().filter(|&&d| d).count() >= placed_before && (0..n).any(|k| !done[k] && w.is_held(k) && lifted(layout, w, k, 0.03))
 }
 
 /// Whether milestone `m` of the layout's task holds in `w`.
 pub fn milestone_holds(layout: &Layout, m: usize, w: &WorldState) -> bool {
     match (layout.task, m) {
         (TaskKind::BoxTransfer, 0) => w.held == [Some(0), Some(0)] && lifted(layout, w, 0, 0.05),
-        (TaskKind::BoxTransfer, 1) | (TaskKind::ToyTransfer, 1) => w.is_held(0) && layout.goal.contains_xy(w.objects[0].pos, 0.1),
+        (TaskKind::BoxTransfer, 1) => w.held == [Some(0), Some(0)] && layout.goal.contains_xy(w.objects[0].pos, 0.1),
+        (TaskKind::ToyTransfer, 1) => w.is_held(0) && layout.goal.contains_xy(w.objects[0].pos, 0.1),
         (TaskKind::BoxTransfer, 2) | (TaskKind::ToyTransfer, 2) => placed(layout, w, 0),
         (TaskKind::ToyTransfer, 0) => w.is_held(0) && lifted(layout, w, 0, 0.03),
-        (TaskKind::ToyPickup, 0) => w.is_held(0) && lifted(layout, w, 0, 0.03),
-        (TaskKind::ToyPickup, 1) => placed(layout, w, 0),
-        (TaskKind::ToyPickup, 2) => w.is_held(1) && lifted(layout, w, 1, 0.03),
-        (TaskKind::ToyPickup, 3) => placed(layout, w, 1),
+        // The toys look alike and the instruction gives no order: either may go first.
+        (TaskKind::ToyPickup, 0) => grasp_next(layout, w, 0),
+        (TaskKind::ToyPickup, 1) => (0..w.objects.len()).any(|k| placed(layout, w, k)),
+        (TaskKind::ToyPickup, 2) => grasp_next(layout, w, 1),
+        (TaskKind::ToyPickup, 3) => (0..w.objects.len()).all(|k| placed(layout, w, k)),
         (TaskKind::KneelingToyStorage, 0) => w.pelvis[2] < 0.58 && w.knees.iter().all(|&z| z < 0.12),
         (TaskKind::KneelingToyStorage, 1) => w.is_held(0) && lifted(layout, w, 0, 0.03),
-        (TaskKind::KneelingToyStorage, 2) => w.pelvis[2] > 0.68,
+        (TaskKind::KneelingToyStorage, 2) => w.pelvis[2] > 0.68 && w.is_held(0),
         (TaskKind::KneelingToyStorage, 3) => placed(layout, w, 0),
         _ => false,
     }
@@ -485,7 +524,7 @@ mod tests {
             pelvis: [0.0, 0.0, 0.76],
             pelvis_up: 1.0,
             knees: [0.45, 0.45],
-            objects: layout.scene.objects.iter().map(|o| ObjectState { pos: o.pos, quat: [1.0, 0.0, 0.0, 0.0], speed: 0.0 }).collect(),
+            objects: layout.scene.objects.iter().map(|o| ObjectState { pos: o.pos, quat: [0.0, 0.0, 0.0, 1.0], speed: 0.0 }).collect(),
             held: [None, None],
         }
     }
@@ -552,24 +591,75 @@ mod tests {
         w.held = [None, Some(0)];
         w.objects[0].pos[2] += 0.2;
         assert_eq!(m.update(&layout, &w), 3, "grasp and stand in one frame");
+        let mut dropped = Milestones::new(TaskKind::KneelingToyStorage);
+        let mut d = world(&layout);
+        d.pelvis[2] = 0.5;
+        d.knees = [0.06, 0.07];
+        d.held = [None, Some(0)];
+        d.objects[0].pos[2] += 0.2;
+        assert_eq!(dropped.update(&layout, &d), 2);
+        d.held = [None, None];
+        d.pelvis[2] = 0.76;
+        assert_eq!(dropped.update(&layout, &d), 2, "standing up without the toy");
         assert_eq!(m.points(TaskKind::KneelingToyStorage), 10.0);
     }
 
     #[test]
-    fn toy_pickup_second_toy_counts_after_first_placed() {
+    fn toy_pickup_takes_the_toys_in_either_order_and_needs_both_in_the_bin() {
         let layout = Layout::new(&InitState::from_seed(TaskKind::ToyPickup, 2));
         let mut m = Milestones::new(TaskKind::ToyPickup);
         let mut w = world(&layout);
+        let g = layout.goal;
+        let in_bin = |o: &ObjectSpec| [g.center[0], g.center[1], g.floor + half_height(o) + 0.001];
+        // Toy 2 first.
         w.held = [None, Some(1)];
         w.objects[1].pos[2] += 0.1;
-        assert_eq!(m.update(&layout, &w), 0, "grasping toy 2 first");
+        assert_eq!(m.update(&layout, &w), 1, "grasping toy 2 first counts");
+        w.held = [None, None];
+        w.objects[1].pos = in_bin(&layout.scene.objects[1]);
+        assert_eq!(m.update(&layout, &w), 2);
+        // Re-grasping the toy already in the bin is not the second grasp.
+        w.held = [None, Some(1)];
+        w.objects[1].pos[2] += 0.1;
+        assert_eq!(m.update(&layout, &w), 2);
+        w.held = [None, None];
+        w.objects[1].pos = in_bin(&layout.scene.objects[1]);
         w.held = [None, Some(0)];
         w.objects[0].pos[2] += 0.1;
-        assert_eq!(m.update(&layout, &w), 1);
+        assert_eq!(m.update(&layout, &w), 3);
         w.held = [None, None];
-        w.objects[0].pos = [layout.goal.center[0], layout.goal.center[1], layout.goal.floor + 0.03];
-        assert_eq!(m.update(&layout, &w), 2);
-        assert_eq!(m.points(TaskKind::ToyPickup), 10.0);
+        w.objects[0].pos = in_bin(&layout.scene.objects[0]);
+        assert_eq!(m.update(&layout, &w), 4);
+        assert_eq!(m.points(TaskKind::ToyPickup), 20.0);
+    }
+
+    #[test]
+    fn a_toy_balanced_on_the_bin_wall_is_not_placed() {
+        let layout = Layout::new(&InitState::from_seed(TaskKind::ToyTransfer, 0));
+        let mut w = world(&layout);
+        let g = layout.goal;
+        let o = &layout.scene.objects[0];
+        // On the wall top: centre over the wall (0.09-0.11 m out), bottom on the rim.
+        w.objects[0].pos = [g.center[0] + g.half[0] + 0.01, g.center[1], g.rim + half_height(o)];
+        assert!(!milestone_holds(&layout, 2, &w));
+        // Just inside the walls but overhanging one: not placed either.
+        w.objects[0].pos = [g.center[0] + g.half[0] - 0.01, g.center[1], g.floor + half_height(o)];
+        assert!(!milestone_holds(&layout, 2, &w));
+        w.objects[0].pos = [g.center[0], g.center[1], g.floor + half_height(o)];
+        assert!(milestone_holds(&layout, 2, &w));
+        w.held = [None, Some(0)];
+        assert!(!milestone_holds(&layout, 2, &w), "still in the hand");
+    }
+
+    #[test]
+    fn the_box_travels_in_both_hands() {
+        let layout = Layout::new(&InitState::from_seed(TaskKind::BoxTransfer, 0));
+        let mut w = world(&layout);
+        w.objects[0].pos = [layout.goal.center[0], layout.goal.center[1], layout.goal.floor + 0.2];
+        w.held = [None, Some(0)];
+        assert!(!milestone_holds(&layout, 1, &w), "one hand");
+        w.held = [Some(0), Some(0)];
+        assert!(milestone_holds(&layout, 1, &w));
     }
 
     #[test]

@@ -6,6 +6,7 @@ use std::path::Path;
 use std::process::Command;
 
 use wbwam_robot::lerobot::read_lerobot_info;
+
 use wbwam_sim::demos::{generate, read_actions};
 use wbwam_sim::env::{Env, ObsMode};
 use wbwam_sim::eval::{rollout, Agent, ExpertAgent, ReplayAgent};
@@ -50,8 +51,16 @@ fn demonstrations_are_deterministic_replayable_and_readable_without_wbwam() {
     for (x, y) in fa.iter().zip(&fb) {
         assert!(x.1 == y.1, "{} differs between two generations", x.0);
     }
+    // The humanoid reader of the corpus accepts the dataset: the state is named by the model's joints.
+    let g1 = wbwam_robot::builtin::model_by_name("g1-hw").unwrap().unwrap();
+    let motion = wbwam_robot::lerobot::read_lerobot_episode(&a, 0).unwrap().select(&g1.joint_names()).unwrap();
+    let columns = wbwam_robot::lerobot::read_lerobot_columns(info.episode_path(0).unwrap()).unwrap();
+    let (dim, state) = &columns.float32["observation.state"];
+    assert_eq!(*dim, 36);
+    assert_eq!(motion.frames(), columns.rows);
+    assert_eq!(motion.dof_pos[5 * 29 + 3], state[5 * 36 + 3] as f64, "frame 5, left knee");
     // The recorded actions, replayed open-loop from the same seed, redo the demonstration.
-    let actions = read_actions(&a).unwrap();
+    let actions = read_actions(&a, task).unwrap();
     assert_eq!(actions.len(), 2);
     let mut env = Env::new(task, ObsMode::Rgb).unwrap();
     let mut replay = ReplayAgent::new(actions);

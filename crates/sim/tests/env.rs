@@ -24,7 +24,7 @@ fn run_expert(task: TaskKind, seed: u64) -> (f64, bool, Vec<f64>) {
             break;
         }
     }
-    let e = env.evaluate();
+    let e = env.evaluate().unwrap();
     (e.points, e.fell, env.physics_state().0)
 }
 
@@ -93,7 +93,7 @@ fn standing_still_scores_nothing() {
         for _ in 0..90 {
             env.step(&hold).unwrap();
         }
-        let e = env.evaluate();
+        let e = env.evaluate().unwrap();
         assert_eq!(e.points, 0.0, "{}", task.name());
         assert!(!e.fell, "{} falls standing still", task.name());
     }
