@@ -14,6 +14,7 @@ if [ -e "$dest/libmujoco.so" ]; then
   exit 0
 fi
 [ "$(uname -sm)" = "Linux x86_64" ] || { echo "setup-mujoco: only Linux x86_64 is set up (got $(uname -sm))" >&2; exit 1; }
+python3 -m pip --version >/dev/null 2>&1 || { echo "setup-mujoco: needs python3 with pip to download the wheel (e.g. apt-get install python3-pip)" >&2; exit 1; }
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 python3 -m pip download --quiet --no-deps --only-binary=:all: --platform manylinux_2_28_x86_64 \
@@ -24,7 +25,8 @@ mkdir -p "$tmp/lib"
 cp "$tmp/unpacked/mujoco/libmujoco.so.$version" "$tmp/lib/"
 ln -s "libmujoco.so.$version" "$tmp/lib/libmujoco.so"
 mkdir -p "$(dirname "$dest")"
-rm -rf "$dest.partial"
+# A leftover folder without the library (an interrupted older setup) is replaced, not filled.
+rm -rf "$dest.partial" "$dest"
 mv "$tmp/lib" "$dest.partial"
-mv "$dest.partial" "$dest"
+mv -T "$dest.partial" "$dest"
 echo "MuJoCo $version in $dest"

@@ -9,90 +9,208 @@ use std::time::Duration;
 pub enum PolicyError {
     /// The URL is not a `ws://host:port` URL this client can use.
     #[error("policy server URL {url:?} is not usable: {reason} (expected ws://host:port)")]
-    InvalidUrl { url: String, reason: String },
+    InvalidUrl {
+        /// The URL as given.
+        url: String,
+        /// Why it is not usable.
+        reason: String,
+    },
 
     /// The TCP connection failed with an error that retrying would not fix (not "connection refused").
     #[error("could not connect to the policy server at {url}: {source}")]
-    Connect { url: String, source: io::Error },
+    Connect {
+        /// The server URL.
+        url: String,
+        /// The I/O error of the connection attempt.
+        source: io::Error,
+    },
 
     /// No server answered within the connect timeout (the last attempt's error is kept).
     #[error("no policy server answered at {url} within {timeout:?} (last error: {last_error})")]
-    ConnectTimeout { url: String, timeout: Duration, last_error: String },
+    ConnectTimeout {
+        /// The server URL.
+        url: String,
+        /// The connect timeout that ran out.
+        timeout: Duration,
+        /// The last connection attempt's error, as text.
+        last_error: String,
+    },
 
     /// The TCP connection opened but the websocket upgrade failed.
     #[error("websocket handshake with the policy server at {url} failed: {source}")]
-    Handshake { url: String, source: Box<tungstenite::Error> },
+    Handshake {
+        /// The server URL.
+        url: String,
+        /// The websocket error of the failed upgrade.
+        source: Box<tungstenite::Error>,
+    },
 
     /// A socket-level failure after the handshake (reset, protocol violation, socket options).
     #[error("websocket error talking to the policy server at {url}: {source}")]
-    Transport { url: String, source: Box<tungstenite::Error> },
+    Transport {
+        /// The server URL.
+        url: String,
+        /// The websocket error.
+        source: Box<tungstenite::Error>,
+    },
 
     /// The server did not reply to a request within the reply timeout.
     #[error("the policy server at {url} sent no reply within {timeout:?}")]
-    ReplyTimeout { url: String, timeout: Duration },
+    ReplyTimeout {
+        /// The server URL.
+        url: String,
+        /// The reply timeout that ran out.
+        timeout: Duration,
+    },
 
     /// The server sent a text message: in the openpi protocol that is the traceback of a server-side error.
     #[error("the policy server at {url} reported an error:\n{message}")]
-    Server { url: String, message: String },
+    Server {
+        /// The server URL.
+        url: String,
+        /// The server's text message (its traceback).
+        message: String,
+    },
 
     /// The server closed the connection (its close code and reason, when it gave them).
     #[error("the policy server at {url} closed the connection: {reason}")]
-    Closed { url: String, reason: String },
+    Closed {
+        /// The server URL.
+        url: String,
+        /// The close code and reason, or why the connection is known to be closed.
+        reason: String,
+    },
 
     /// The server sent a message nobody asked for, or of a kind the protocol does not use.
     #[error("the policy server at {url} broke the protocol: {detail}")]
-    Protocol { url: String, detail: String },
+    Protocol {
+        /// The server URL.
+        url: String,
+        /// What the server sent that the protocol does not allow.
+        detail: String,
+    },
 
     /// An earlier error left the connection unusable; `WebsocketPolicy::connect` makes a new one.
     #[error("the connection to the policy server at {url} was dropped after an earlier error")]
-    Disconnected { url: String },
+    Disconnected {
+        /// The server URL.
+        url: String,
+    },
 
     /// After reconnecting to a server that had closed an idle connection, its metadata differed: it is
     /// not the same policy any more.
     #[error("the policy server at {url} came back with different metadata: was {before}, now {after}")]
-    MetadataChanged { url: String, before: String, after: String },
+    MetadataChanged {
+        /// The server URL.
+        url: String,
+        /// The metadata of the first connection, as JSON text.
+        before: String,
+        /// The metadata after reconnecting, as JSON text.
+        after: String,
+    },
 
     /// The bytes are not one complete msgpack value.
     #[error("malformed msgpack: {detail}")]
-    Msgpack { detail: String },
+    Msgpack {
+        /// What the msgpack decoder reported.
+        detail: String,
+    },
 
     /// A message that must be a msgpack map (the reply, the metadata) is something else.
     #[error("the {what} is not a msgpack map but {found}")]
-    NotAMap { what: &'static str, found: String },
+    NotAMap {
+        /// Which message it is, e.g. "reply" or "metadata".
+        what: &'static str,
+        /// A short description of the value found instead.
+        found: String,
+    },
 
     /// A required key is missing from a map.
     #[error("missing key {key:?} (keys present: {present:?})")]
-    MissingKey { key: String, present: Vec<String> },
+    MissingKey {
+        /// The key that is missing.
+        key: String,
+        /// The keys the map does hold.
+        present: Vec<String>,
+    },
 
     /// A value that must be a msgpack_numpy ndarray is something else.
     #[error("{key}: expected a msgpack_numpy ndarray (a map marked __ndarray__), found {found}")]
-    NotAnArray { key: String, found: String },
+    NotAnArray {
+        /// The key of the value.
+        key: String,
+        /// A short description of the value found instead.
+        found: String,
+    },
 
     /// A map marked `__ndarray__` / `__npgeneric__` lacks a field or holds a field of the wrong type.
     #[error("{key}: malformed msgpack_numpy value: {detail}")]
-    MalformedArray { key: String, detail: String },
+    MalformedArray {
+        /// The key of the value.
+        key: String,
+        /// Which field is missing or of the wrong type.
+        detail: String,
+    },
 
     /// An ndarray whose bytes do not match its dtype and shape, or whose dtype string is not numpy's.
     #[error("invalid ndarray (dtype {dtype:?}, shape {shape:?}, {bytes} bytes): {reason}")]
-    InvalidArray { dtype: String, shape: Vec<usize>, bytes: usize, reason: String },
+    InvalidArray {
+        /// The dtype string as sent, e.g. "<f4".
+        dtype: String,
+        /// The shape as sent.
+        shape: Vec<usize>,
+        /// The length of the data, in bytes.
+        bytes: usize,
+        /// What does not match.
+        reason: String,
+    },
 
     /// Actions must be floating point; integer (or other) dtypes are refused rather than converted.
     #[error("{key}: dtype {dtype:?} is not accepted for actions (accepted: float32 or float64, either byte order)")]
-    ActionDtype { key: String, dtype: String },
+    ActionDtype {
+        /// The key of the actions array.
+        key: String,
+        /// The dtype string as sent, e.g. "<i4".
+        dtype: String,
+    },
 
     /// Actions must be a non-empty (horizon, dim) array.
     #[error("{key}: shape {shape:?}, expected (horizon >= 1, dim >= 1)")]
-    ActionShape { key: String, shape: Vec<usize> },
+    ActionShape {
+        /// The key of the actions array.
+        key: String,
+        /// The shape as sent.
+        shape: Vec<usize>,
+    },
 
     /// An image whose byte count is not width * height * 3.
     #[error("RGB image {width}x{height} holds {len} bytes, expected {width} * {height} * 3")]
-    ImageSize { width: usize, height: usize, len: usize },
+    ImageSize {
+        /// The image width, in pixels.
+        width: usize,
+        /// The image height, in pixels.
+        height: usize,
+        /// The length of the pixel data, in bytes.
+        len: usize,
+    },
 
     /// An action chunk that is empty or whose value count is not horizon * dim.
     #[error("action chunk ({horizon}, {dim}) must have horizon, dim >= 1 and horizon * dim values, got {len}")]
-    ChunkSize { horizon: usize, dim: usize, len: usize },
+    ChunkSize {
+        /// The number of actions (time steps) in the chunk.
+        horizon: usize,
+        /// The number of values per action.
+        dim: usize,
+        /// The number of values given.
+        len: usize,
+    },
 
     /// A metadata value that has no JSON form (a msgpack extension type).
     #[error("{key}: msgpack extension type {ext_type} has no JSON form")]
-    UnsupportedMetadata { key: String, ext_type: i8 },
+    UnsupportedMetadata {
+        /// The dotted path of the metadata value, e.g. "metadata.t".
+        key: String,
+        /// The msgpack extension type code.
+        ext_type: i8,
+    },
 }

@@ -5,6 +5,8 @@
 //!   websocket + msgpack_numpy protocol as openpi_client does;
 //! - `wire` and `msgpack_numpy`: the messages and their encoding, usable on their own (e.g. by a server).
 
+#![warn(missing_docs)]
+
 mod error;
 pub mod msgpack_numpy;
 mod types;

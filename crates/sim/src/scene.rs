@@ -403,3 +403,93 @@ fn copy_attrs(n: roxmltree::Node, skip: &[&str]) -> String {
         .collect::<Vec<_>>()
         .join(" ")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mujoco_rs::prelude::*;
+
+    fn scene() -> (SceneSpec, MjModel) {
+        let spec = SceneSpec {
+            statics: vec![StaticBox { name: "table".into(), pos: [0.6, 0.0, 0.35], half: [0.2, 0.3, 0.35], rgba: [0.5; 4] }],
+            objects: vec![ObjectSpec { name: "cube".into(), shape: Shape::Cube, size: [0.03; 3], mass: 0.2, rgba: [1.0; 4], pos: [0.5, 0.0, 0.75], hands: vec![Hand::Right] }],
+        };
+        let model = MjModel::from_xml_string(&build_scene(&spec).unwrap()).unwrap();
+        (spec, model)
+    }
+
+    #[test]
+    fn robot_touches_the_world_but_never_itself() {
+        let (_, m) = scene();
+        let pelvis = m.name_to_id(MjtObjBase::mjOBJ_BODY, "pelvis").unwrap() as i32;
+        let (mut robot, mut world) = (0, 0);
+        for g in 0..m.ngeom() as usize {
+            let (t, a) = (m.geom_contype()[g], m.geom_conaffinity()[g]);
+            if t == 0 && a == 0 {
+                continue; // visual only
+            }
+            if m.body_rootid()[m.geom_bodyid()[g] as usize] == pelvis {
+                robot += 1;
+                assert_eq!((t, a), (2, 1), "robot geom {g}");
+            } else {
+                world += 1;
+                assert_eq!((t, a), (1, 3), "world geom {g}");
+            }
+        }
+        // The collision rule: (t1 & a2) | (t2 & a1).
+        let collide = |x: (i32, i32), y: (i32, i32)| (x.0 & y.1) | (y.0 & x.1) != 0;
+        assert!(!collide((2, 1), (2, 1)) && collide((2, 1), (1, 3)) && collide((1, 3), (1, 3)));
+        assert_eq!(world, 3, "floor, table, cube");
+        assert!(robot > 0);
+        let colliding = |body: &str| {
+            let b = m.name_to_id(MjtObjBase::mjOBJ_BODY, body).unwrap() as i32;
+            (0..m.ngeom() as usize).filter(|&g| m.geom_bodyid()[g] == b && m.geom_contype()[g] != 0).count()
+        };
+        for side in ["left", "right"] {
+            for link in ["hip_yaw_link", "knee_link", "shoulder_yaw_link", "elbow_link", "wrist_yaw_link"] {
+                assert!(colliding(&format!("{side}_{link}")) >= 1, "{side}_{link} has a collision shape");
+            }
+            assert_eq!(colliding(&format!("{side}_ankle_roll_link")), 4, "the four contact spheres under each foot");
+        }
+        assert!(colliding("pelvis") >= 1 && colliding("torso_link") >= 1);
+    }
+
+    #[test]
+    fn actuators_carry_the_stated_gains_and_hardware_limits() {
+        let (_, m) = scene();
+        let joints = g1_joints().unwrap();
+        assert_eq!(m.nu() as usize, NJ);
+        for (k, j) in joints.iter().enumerate() {
+            let g = gains_for(&j.name);
+            // A position actuator: force = kp * ctrl - kp * q - kv * qdot.
+            assert_eq!(m.actuator_gainprm()[k][0], g.kp, "{}", j.name);
+            assert_eq!(m.actuator_biasprm()[k][1], -g.kp, "{}", j.name);
+            assert_eq!(m.actuator_biasprm()[k][2], -g.kd, "{}", j.name);
+            assert_eq!(m.actuator_ctrlrange()[k], j.range, "{}", j.name);
+            assert_eq!(m.actuator_forcerange()[k], [-j.torque, j.torque], "{}", j.name);
+        }
+        for d in 6..6 + NJ {
+            assert!((m.dof_armature()[d] - 0.01).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn ego_camera_sits_where_the_d435_is_and_welds_start_open() {
+        let (_, m) = scene();
+        let cam = m.name_to_id(MjtObjBase::mjOBJ_CAMERA, "ego").unwrap();
+        let torso = m.name_to_id(MjtObjBase::mjOBJ_BODY, "torso_link").unwrap();
+        assert_eq!(m.cam_bodyid()[cam] as usize, torso);
+        let p = m.cam_pos()[cam];
+        assert!((p[0] - 0.0576235).abs() < 1e-9 && (p[1] - 0.01753).abs() < 1e-9 && (p[2] - 0.42987).abs() < 1e-9);
+        // Optical axis (camera -Z) in the torso frame: forward and 0.8308 rad below horizontal.
+        let q = m.cam_quat()[cam];
+        let r = wbwam_motion::Quat { w: q[0], x: q[1], y: q[2], z: q[3] };
+        let look = r.rotate([0.0, 0.0, -1.0]);
+        assert!((look[2].atan2(look[0]) + 0.8308).abs() < 1e-6, "{look:?}");
+        assert!(look[1].abs() < 1e-9);
+        assert_eq!(m.neq(), 1);
+        let data = MjData::new(&m);
+        assert!(!data.eq_active()[0], "grasp welds start inactive");
+        assert!((m.opt().timestep - TIMESTEP).abs() < 1e-15);
+    }
+}

@@ -199,7 +199,8 @@ impl InitState {
     }
 
     /// The committed evaluation states of a task ([`EVAL_STATES_JSON`], drawn once from seeds
-    /// `EVAL_SEED_BASE .. + EVAL_STATES`); evaluation never depends on the generator's code.
+    /// `EVAL_SEED_BASE .. + EVAL_STATES`): the random draws are fixed data, so changing the
+    /// generator cannot silently change what evaluation starts from (a test compares the two).
     pub fn evaluation(task: TaskKind) -> Vec<InitState> {
         let all: Vec<InitState> = serde_json::from_str(EVAL_STATES_JSON).expect("the committed evaluation states parse (tested)");
         all.into_iter().filter(|s| s.task == task).collect()
@@ -674,22 +675,13 @@ mod tests {
         assert!(w.fallen());
     }
 
-    /// Rewrites the committed evaluation states (a tool, run deliberately with `--ignored`).
-    #[test]
-    #[ignore]
-    fn write_eval_states() {
-        let all: Vec<InitState> = TaskKind::ALL.into_iter().flat_map(InitState::draw_evaluation).collect();
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/eval_states.json");
-        std::fs::write(path, serde_json::to_string_pretty(&all).unwrap() + "\n").unwrap();
-    }
-
     #[test]
     fn seeds_give_fixed_states_and_eval_seeds_are_disjoint() {
         for task in TaskKind::ALL {
             assert_eq!(InitState::from_seed(task, 17), InitState::from_seed(task, 17));
             assert_ne!(InitState::from_seed(task, 17), InitState::from_seed(task, 18));
             let eval = InitState::evaluation(task);
-            assert_eq!(eval, InitState::draw_evaluation(task), "assets/eval_states.json no longer matches the generator: regenerate it deliberately (cargo test -p wbwam-sim write_eval_states -- --ignored)");
+            assert_eq!(eval, InitState::draw_evaluation(task), "assets/eval_states.json no longer matches the generator: regenerate it deliberately (cargo run -p wbwam-sim --example write_eval_states)");
             assert_eq!(eval.len(), EVAL_STATES);
             assert!(eval.iter().all(|s| s.seed >= EVAL_SEED_BASE));
             assert!(eval.iter().filter(|s| s.variation.split() == Split::Unseen).count() == EVAL_STATES / 2);

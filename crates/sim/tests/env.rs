@@ -63,6 +63,9 @@ fn a_grip_closed_far_from_every_object_grasps_nothing() {
     let q = &obs.state[29 + 3..];
     assert!((q.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-9);
     assert!(q[3].abs() > 0.99, "standing upright, facing about +X: w near 1");
+    // Object poses use the same x, y, z, w order: the toy rests upright.
+    let o = obs.privileged.world.objects[0].quat;
+    assert!(o[3].abs() > 0.99 && o[0].abs() < 0.1 && o[1].abs() < 0.1, "{o:?}");
 }
 
 #[test]

@@ -77,8 +77,10 @@ pub fn read_mp4_rgb(path: &Path) -> Result<DecodedVideo, VideoError> {
     let mut decoder = Decoder::with_api_config(OpenH264API::from_source(), DecoderConfig::new())
         .map_err(|e| decoder_err(e.to_string()))?;
     let frame_len = width as usize * height as usize * 3;
-    let mut frames = Vec::with_capacity(sample_count as usize);
-    let mut timestamps_s = Vec::with_capacity(sample_count as usize);
+    // The header's sample count is only a hint: a corrupt file must not reserve gigabytes.
+    let hint = (sample_count as usize).min(4096);
+    let mut frames = Vec::with_capacity(hint);
+    let mut timestamps_s = Vec::with_capacity(hint);
     let mut fps = 0.0;
     let mut annex_b = Vec::new();
     let to_rgb = |image: &DecodedYUV<'_>, frames: &mut Vec<Vec<u8>>| -> Result<(), VideoError> {
