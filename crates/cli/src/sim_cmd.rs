@@ -152,10 +152,11 @@ fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 fn view(task: TaskKind, seed: u64, out: &Path) -> Result<()> {
-    let (ego, overview, e) = expert_pictures(task, seed, 45, (320, 240))?;
+    let pictures = expert_pictures(task, seed, 45, (320, 240))?;
+    let (ego, overview, e) = (&pictures.ego, &pictures.overview, &pictures.evaluation);
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let ego_size = (IMAGE_SIZE as u32, IMAGE_SIZE as u32);
-    for (name, frames, (width, height), columns) in [("ego.png", &ego, ego_size, 6), ("filmstrip.png", &overview, (320, 240), 5)] {
+    for (name, frames, (width, height), columns) in [("ego.png", ego, ego_size, 6), ("filmstrip.png", overview, (320, 240), 5)] {
         let tiles: Vec<Tile> = frames.iter().map(|(t, rgb)| Tile { rgb, width, height, label: format!("{t:.1} s") }).collect();
         wbwam_viz::save_png(&image_grid(&tiles, columns)?, &out.join(name))?;
     }

@@ -34,9 +34,10 @@ pub const KNEEL_HEIGHT: f64 = 0.38;
 /// Time to blend into or out of kneeling, s.
 pub const KNEEL_SECONDS: f64 = 1.2;
 /// Leg joints when kneeling (left then right: hip pitch, roll, yaw, knee, ankle pitch, roll), rad:
-/// with the pelvis pitched 0.6 rad forward (the kneeling expert's lean), thighs 0.8 rad forward of
-/// vertical (sitting back toward the heels), shins flat on the floor, toes pointed. The pelvis then
-/// sits 0.13 m ahead of the feet and the knees 0.18 m ahead of the pelvis.
+/// made for the pelvis pitched 0.6 rad forward (the kneeling expert's lean): thighs 0.8 rad forward
+/// of vertical (sitting back toward the heels), shins rising 0.08 rad toward the feet so that the
+/// pointed toes just touch the floor (the ankle cannot point them flat). The pelvis then sits 0.13 m
+/// ahead of the ankles, the knees 0.18 m ahead of the pelvis, the pelvis 0.38 m above the floor.
 pub const KNEEL_LEGS: [f64; 12] = [-1.4, 0.05, 0.0, 2.45, 0.5, 0.0, -1.4, -0.05, 0.0, 2.45, 0.5, 0.0];
 
 /// Leg joints the IK starts from (knees bent, away from the straight-leg singularity), rad.

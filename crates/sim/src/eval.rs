@@ -301,9 +301,19 @@ pub fn file_safe(name: &str) -> String {
     name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect()
 }
 
+/// Frames of one expert episode, each with its time in seconds.
+pub struct Pictures {
+    /// Egocentric RGB frames, 224 x 224.
+    pub ego: Vec<(f64, Vec<u8>)>,
+    /// Frames of the task's overview camera ([`TaskKind::overview_camera`]).
+    pub overview: Vec<(f64, Vec<u8>)>,
+    /// How the episode scored.
+    pub evaluation: crate::env::Evaluation,
+}
+
 /// Pictures of one expert episode: egocentric and overview frames every `every` control frames
 /// (and the last), with the episode's scoring.
-pub fn expert_pictures(task: TaskKind, seed: u64, every: usize, overview: (usize, usize)) -> Result<(Vec<(f64, Vec<u8>)>, Vec<(f64, Vec<u8>)>, crate::env::Evaluation), EvalError> {
+pub fn expert_pictures(task: TaskKind, seed: u64, every: usize, overview: (usize, usize)) -> Result<Pictures, EvalError> {
     let mut env = Env::new(task, crate::env::ObsMode::Rgb)?;
     let model = wbwam_robot::builtin::model_by_name("g1-hw").expect("built in").map_err(|e| SimError::Robot(e.to_string()))?;
     let mut agent = ExpertAgent(Expert::new(model));
@@ -317,7 +327,7 @@ pub fn expert_pictures(task: TaskKind, seed: u64, every: usize, overview: (usize
         if obs.frame % every == 0 || last {
             let t = obs.frame as f64 / crate::scene::CONTROL_HZ;
             ego.push((t, obs.image.clone().ok_or(EvalError::NoImage { rollout: 0 })?));
-            over.push((t, env.render_camera("overview", overview.0, overview.1)?));
+            over.push((t, env.render_camera(task.overview_camera(), overview.0, overview.1)?));
         }
         if last {
             break;
@@ -327,7 +337,7 @@ pub fn expert_pictures(task: TaskKind, seed: u64, every: usize, overview: (usize
         obs = step.observation;
         done = step.done;
     }
-    Ok((ego, over, env.evaluate()?))
+    Ok(Pictures { ego, overview: over, evaluation: env.evaluate()? })
 }
 
 /// The per-task summary of a set of rollouts.

@@ -220,6 +220,7 @@ pub fn build_scene(spec: &SceneSpec) -> Result<String, SceneError> {
     let _ = writeln!(x, "    <light pos=\"0 0 4\" dir=\"0 0 -1\" directional=\"true\" castshadow=\"false\" diffuse=\"0.6 0.6 0.6\"/>");
     let _ = writeln!(x, "    <geom name=\"floor\" class=\"world\" type=\"plane\" size=\"0 0 0.05\" material=\"floor\"/>");
     let _ = writeln!(x, "    <camera name=\"overview\" pos=\"1.9 -1.6 1.6\" xyaxes=\"0.814 0.581 0 -0.21 0.294 0.932\" fovy=\"55\"/>");
+    let _ = writeln!(x, "    <camera name=\"overview_left\" pos=\"1.9 1.6 1.6\" xyaxes=\"-0.707 0.707 0 -0.309 -0.309 0.899\" fovy=\"55\"/>");
     for s in &spec.statics {
         let _ = writeln!(
             x,

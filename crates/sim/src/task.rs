@@ -82,6 +82,15 @@ impl TaskKind {
         }
     }
 
+    /// The scene camera that shows the task best from outside (`overview` looks from the front
+    /// right, `overview_left` from the front left, past the kneeling task's side table).
+    pub fn overview_camera(self) -> &'static str {
+        match self {
+            TaskKind::KneelingToyStorage | TaskKind::ToyPickup => "overview_left",
+            _ => "overview",
+        }
+    }
+
     /// Sum of the milestones' points.
     pub fn max_points(self) -> f64 {
         self.milestones().iter().map(|m| m.1).sum()
@@ -498,7 +507,8 @@ impl Milestones {
 
     /// Points earned.
     pub fn points(&self, task: TaskKind) -> f64 {
-        task.milestones().iter().zip(&self.reached).filter(|(_, r)| r.is_some()).map(|(m, _)| m.1).sum()
+        // fold from +0.0: an empty f64 `sum` is -0.0.
+        task.milestones().iter().zip(&self.reached).filter(|(_, r)| r.is_some()).fold(0.0, |a, (m, _)| a + m.1)
     }
 
     /// All milestones reached.
@@ -512,7 +522,7 @@ pub fn score(points: &[f64], max_points: f64) -> f64 {
     if points.is_empty() {
         return 0.0;
     }
-    100.0 * points.iter().sum::<f64>() / (points.len() as f64 * max_points)
+    100.0 * points.iter().fold(0.0, |a, p| a + p) / (points.len() as f64 * max_points)
 }
 
 #[cfg(test)]

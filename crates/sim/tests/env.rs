@@ -50,8 +50,7 @@ fn scene_puts_the_robot_first_and_actuates_every_joint_in_model_order() {
 fn a_grip_closed_far_from_every_object_grasps_nothing() {
     let mut env = Env::new(TaskKind::ToyTransfer, ObsMode::State).unwrap();
     env.reset(0).unwrap();
-    let mut cmd = Command::default();
-    cmd.grip = [1.0, 1.0];
+    let cmd = Command { grip: [1.0, 1.0], ..Command::default() };
     let mut last = None;
     for _ in 0..10 {
         last = Some(env.step(&cmd.to_vector()).unwrap());
@@ -79,8 +78,8 @@ fn same_seed_same_episode_same_bytes() {
 }
 
 #[test]
-fn experts_complete_box_and_toy_transfer() {
-    for task in [TaskKind::BoxTransfer, TaskKind::ToyTransfer] {
+fn experts_complete_every_task() {
+    for task in TaskKind::ALL {
         let (points, fell, _) = run_expert(task, 1);
         assert!(!fell, "{}", task.name());
         assert_eq!(points, task.max_points(), "{}", task.name());
