@@ -1,7 +1,8 @@
 //! The low-level controller: a 34-D [`Command`] becomes 29 joint targets and the pelvis-support
 //! target, at the control rate (30 Hz).
 //!
-//! - **Root target.** A planar pose (x, y, yaw) integrated from the locomotion rates in walk mode.
+//! - **Root target.** A planar pose (x, y, yaw) integrated from the locomotion rates in walk mode,
+//!   the planar velocity capped at what the gait can follow ([`gait_velocity`]).
 //!   The pelvis target sits at the root plus the posture's forward and lateral offsets (heading
 //!   frame), at the posture's height, with yaw from the root and the posture's pitch and roll.
 //! - **Legs.** Footholds are planned from the root path: each swing moves one foot to its nominal
@@ -148,14 +149,16 @@ impl LowLevel {
         }
         if cmd.mode == Mode::Walk && self.kneel == 0.0 {
             self.root[2] += cmd.locomotion.yaw_rate * dt;
-            let d = heading_offset(self.root[2], cmd.locomotion.vx * dt, cmd.locomotion.vy * dt);
+            let [vx, vy] = gait_velocity(cmd);
+            let d = heading_offset(self.root[2], vx * dt, vy * dt);
             self.root[0] += d[0];
             self.root[1] += d[1];
         }
         if self.kneel == 0.0 {
             self.advance_gait(cmd);
-        } else {
-            self.swing = None;
+        } else if let Some(sw) = self.swing.take() {
+            // Kneeling cuts a swing short: that foot is planned back on the floor where it is.
+            self.feet[sw.foot].pos[2] = FOOT_Z;
         }
         let pelvis = self.pelvis_target(cmd);
         self.ik_state.root_pos = pelvis.pos;
@@ -216,7 +219,8 @@ impl LowLevel {
         let period = l.step_period;
         let ahead = if walking {
             let yaw = self.root[2] + l.yaw_rate * period;
-            let d = heading_offset(self.root[2], l.vx * period, l.vy * period);
+            let [vx, vy] = gait_velocity(cmd);
+            let d = heading_offset(self.root[2], vx * period, vy * period);
             [self.root[0] + d[0], self.root[1] + d[1], yaw]
         } else {
             self.root
@@ -282,6 +286,17 @@ impl LowLevel {
     }
 }
 
+/// The commanded planar velocity, scaled down to what the gait can follow: each foot moves at most
+/// `step_length` once every two swings, so the root may go `step_length / (2 step_period)` m/s
+/// (0.28 m/s with the default gait).
+pub fn gait_velocity(cmd: &Command) -> [f64; 2] {
+    let l = cmd.locomotion;
+    let vmax = l.step_length / (2.0 * l.step_period);
+    let v = l.vx.hypot(l.vy);
+    let k = if v > vmax { vmax / v } else { 1.0 };
+    [l.vx * k, l.vy * k]
+}
+
 /// Each joint's range (every G1 joint states one; an unlimited joint gets a full turn), rad.
 pub fn joint_limits(model: &RobotModel) -> Vec<[f64; 2]> {
     let pi = std::f64::consts::PI;
@@ -298,4 +313,98 @@ pub fn wrap(a: f64) -> f64 {
         a += t;
     }
     a
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn controller(start: [f64; 3]) -> LowLevel {
+        let model = wbwam_robot::builtin::model_by_name("g1-hw").unwrap().unwrap();
+        LowLevel::new(model, start, 1.0 / 30.0)
+    }
+
+    fn walk(vx: f64, vy: f64) -> Command {
+        let mut c = Command { mode: Mode::Walk, ..Command::default() };
+        c.locomotion.vx = vx;
+        c.locomotion.vy = vy;
+        c
+    }
+
+    #[test]
+    fn root_moves_in_the_heading_frame() {
+        let mut c = controller([1.0, 2.0, std::f64::consts::FRAC_PI_2]);
+        for _ in 0..30 {
+            c.update(&walk(0.2, 0.0));
+        }
+        let r = c.root();
+        // Facing +Y: forward velocity moves the root along +Y, 0.2 m in 1 s.
+        assert!((r[0] - 1.0).abs() < 1e-9 && (r[1] - 2.2).abs() < 1e-9, "{r:?}");
+        // Standing ignores velocities.
+        let mut stand = walk(0.2, 0.0);
+        stand.mode = Mode::Stand;
+        c.update(&stand);
+        assert!((c.root()[1] - 2.2).abs() < 1e-9);
+    }
+
+    #[test]
+    fn feet_alternate_within_the_step_length_and_stay_beside_the_root() {
+        let mut c = controller([0.0, 0.0, 0.0]);
+        let cmd = walk(0.4, 0.0);
+        let mut last = c.feet();
+        let mut swings = Vec::new();
+        for _ in 0..150 {
+            let t = c.update(&cmd);
+            let now = c.feet();
+            for f in 0..2 {
+                let d = (now[f].pos[0] - last[f].pos[0]).hypot(now[f].pos[1] - last[f].pos[1]);
+                assert!(d <= cmd.locomotion.step_length + 1e-9);
+                if !t.planted[f] && swings.last() != Some(&f) {
+                    swings.push(f);
+                }
+                // A planted foot does not move.
+                if t.planted[f] {
+                    assert!(d < 1e-12 || now[f].pos[2] == FOOT_Z);
+                }
+            }
+            last = now;
+        }
+        assert!(swings.len() >= 6, "{swings:?}");
+        assert!(swings.windows(2).all(|w| w[0] != w[1]), "feet alternate: {swings:?}");
+        // 0.4 m/s asked, 0.25 / (2 * 0.45) = 0.278 m/s walked, and the feet keep up: half a stance
+        // width to each side of the root, their midpoint within one step of it.
+        let r = c.root();
+        let vmax = cmd.locomotion.step_length / (2.0 * cmd.locomotion.step_period);
+        assert!((r[0] - 150.0 / 30.0 * vmax).abs() < 1e-9, "{r:?}");
+        let f = c.feet();
+        assert!(f[0].pos[1] > 0.05 && f[1].pos[1] < -0.05);
+        assert!((0.5 * (f[0].pos[0] + f[1].pos[0]) - r[0]).abs() < cmd.locomotion.step_length, "{f:?} {r:?}");
+    }
+
+    #[test]
+    fn kneeling_mid_swing_puts_the_foot_down() {
+        let mut c = controller([0.0, 0.0, 0.0]);
+        let cmd = walk(0.4, 0.0);
+        while c.update(&cmd).planted == [true, true] {}
+        let kneel = Command { mode: Mode::Kneel, ..Command::default() };
+        let t = c.update(&kneel);
+        assert!(c.feet().iter().all(|f| f.pos[2] == FOOT_Z), "{:?}", c.feet());
+        assert_eq!(t.planted, [false, false], "kneeling feet are not stance feet");
+        // The legs reach the kneeling pose after KNEEL_SECONDS.
+        let mut t = t;
+        for _ in 0..(KNEEL_SECONDS * 30.0).ceil() as usize {
+            t = c.update(&kneel);
+        }
+        assert!(t.joints[..12].iter().zip(&KNEEL_LEGS).all(|(a, b)| (a - b).abs() < 1e-9));
+        assert!((t.pelvis.pos[2] - KNEEL_HEIGHT).abs() < 1e-9);
+    }
+
+    #[test]
+    fn wrap_maps_into_the_half_open_interval() {
+        use std::f64::consts::PI;
+        assert!((wrap(3.0 * PI) - PI).abs() < 1e-12);
+        assert!((wrap(-PI) - PI).abs() < 1e-12);
+        assert!((wrap(0.5) - 0.5).abs() < 1e-12);
+        assert!((wrap(-7.0) - (-7.0 + 2.0 * PI)).abs() < 1e-12);
+    }
 }
