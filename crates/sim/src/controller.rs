@@ -91,7 +91,8 @@ pub struct LowLevel {
     dt: f64,
 }
 
-fn heading_offset(yaw: f64, forward: f64, left: f64) -> [f64; 2] {
+/// A planar offset given in the heading frame (forward, left) turned into the world, m.
+pub(crate) fn heading_offset(yaw: f64, forward: f64, left: f64) -> [f64; 2] {
     let (s, c) = yaw.sin_cos();
     [c * forward - s * left, s * forward + c * left]
 }

@@ -222,8 +222,8 @@ fn lerp_posture(a: &Posture, b: &Posture, s: f64) -> Posture {
 }
 
 fn root_to_world(root: [f64; 3], p: [f64; 3]) -> [f64; 3] {
-    let (s, c) = root[2].sin_cos();
-    [root[0] + c * p[0] - s * p[1], root[1] + s * p[0] + c * p[1], p[2]]
+    let d = crate::controller::heading_offset(root[2], p[0], p[1]);
+    [root[0] + d[0], root[1] + d[1], p[2]]
 }
 
 fn world_to_root(root: [f64; 3], p: [f64; 3]) -> [f64; 3] {
