@@ -14,7 +14,14 @@
 //! preserved exactly for segments without intermediate rotating joints, whatever the source's rest
 //! pose, and twist about a segment is the source joint frame's own twist. `G_T[c]` is chosen so its
 //! bone axis maps onto the canonical segment:
-//! - pelvis: from two axes, up (pelvis -> spine) and left (right hip -> left hip);
+//! - pelvis: from two axes, the source pelvis joint's own up axis and left (right hip -> left hip).
+//!   The up axis is the profile's `[frames]` entry for the pelvis joint (rigs whose zero pose is not
+//!   upright), else the source world's up axis in the zero pose. It is not the pelvis -> spine
+//!   vector, because where a rig puts its lowest spine joint varies by rig: LAFAN1's `Spine` sits
+//!   20.6 degrees behind its `Hips` axis, cc's `CC_Base_Waist` 10 degrees ahead, mb31's `LowerBack`
+//!   on the hips; taking up from it tilted the canonical pelvis (and the root orientation) by that
+//!   much. So the pelvis -> spine1 segment is the one segment whose direction follows the source
+//!   pelvis frame instead of the source lumbar offset;
 //! - spine1-3, neck, head: the bone and the body's left axis at the shoulders (collars, or the
 //!   shoulders when the collars coincide);
 //! - limbs: the profile's `[frames]` table when the rig gives one (rigs whose bones run along a local
@@ -34,7 +41,7 @@ use crate::bvh::{apply_euler, Bvh};
 pub use crate::motion::CanonicalFrame;
 use crate::motion::{resample_frames, CanonicalMotion, FramePair, CANONICAL_FPS};
 use crate::rig::{RigError, RigProfile};
-use crate::rotation::{add, dot, norm, normalized, scale, sub, Axis, Quat, Vec3};
+use crate::rotation::{add, cross, dot, norm, normalized, scale, sub, Axis, Quat, Vec3};
 use crate::skeleton::{rest_offsets, segment_child, JOINT_NAMES, NUM_SKELETON_JOINTS, PARENTS};
 
 /// Where the unit scale came from.
@@ -151,9 +158,18 @@ impl Canonicalizer {
             let bone = below.map(|b| (src_vec(c, b), sub(canon[b], canon[c])));
             let table = profile.frames.get(&bvh.joints[s].name).copied();
             rest[c] = if c == 0 {
-                let (v, d) = bone.ok_or_else(|| invalid("no mapped spine or neck joint above the pelvis".into()))?;
+                let up = match table {
+                    Some(m) => Quat::from_matrix(m).conj().rotate([0.0, 1.0, 0.0]),
+                    None => profile.up.unit(),
+                };
                 let left = left_of(1, 2).ok_or_else(|| invalid("both hips must be mapped and apart".into()))?;
-                Quat::from_frames(v, left, d, [1.0, 0.0, 0.0])
+                if norm(cross(up, left)) < 0.5 * norm(left) {
+                    return Err(invalid(format!(
+                        "the pelvis up axis {up:?} runs within 30 degrees of the hip line; give the pelvis joint {:?} a [frames] entry",
+                        bvh.joints[s].name
+                    )));
+                }
+                Quat::from_frames(up, left, [0.0, 1.0, 0.0], [1.0, 0.0, 0.0])
             } else if let Some(m) = table {
                 let g = Quat::from_matrix(m);
                 match bone {

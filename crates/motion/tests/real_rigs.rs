@@ -10,7 +10,7 @@ mod common;
 use wbwam_motion::bvh::Bvh;
 use wbwam_motion::canonicalize::{canonicalize_bvh, Canonicalizer, LeadingReason};
 use wbwam_motion::rig::detect;
-use wbwam_motion::rotation::{dot, normalized, sub};
+use wbwam_motion::rotation::{dot, normalized, sub, Quat, Vec3};
 use wbwam_motion::skeleton::{segment_child, JOINT_NAMES, NUM_SKELETON_JOINTS};
 use wbwam_motion::Axis;
 
@@ -29,7 +29,12 @@ const RIGS: [(&str, &str); 7] = [
 const LIMBS: [usize; 8] = [1, 2, 4, 5, 16, 17, 18, 19];
 /// Limb bound, degrees: a limb segment has no folded source joint that bends it.
 const LIMB_BOUND_DEG: f64 = 0.5;
-/// Bound for every other segment (pelvis->spine1, spine chain, neck, collars, ankle->foot),
+/// The pelvis -> spine1 segment follows the source pelvis joint's up axis (see `canonicalize`), not
+/// the source's lumbar offset: it is checked against that axis within the limb bound, and its angle
+/// to the source's own pelvis -> spine vector is printed (the rig's lumbar offset: 20.67 deg in
+/// LAFAN1, 10.0 deg in cc, 2.0 deg in daz, 0 elsewhere).
+const PELVIS: usize = 0;
+/// Bound for every other segment (spine chain, neck, collars, ankle->foot),
 /// degrees. Looser because such a segment can fold an extra source joint between its two mapped
 /// joints, whose own rotation bends the source chain where the canonical segment stays straight.
 /// Measured (every 10th frame, one file per rig): every non-limb segment is exact (< 1e-3 deg)
@@ -63,6 +68,13 @@ fn segment_directions_every_rig() {
         let profile = detect(&bvh).expect("detect");
         assert_eq!(profile.name, rig, "{rel}: detected {} instead of {rig}", profile.name);
         assert_eq!(profile.up, Axis::Y, "{rel}: this test assumes a Y-up rig");
+        let pelvis_up = {
+            let name = profile.joints[PELVIS].as_deref().expect("pelvis mapped");
+            match profile.frames.get(name) {
+                Some(m) => Quat::from_matrix(*m).conj().rotate([0.0, 1.0, 0.0]),
+                None => profile.up.unit(),
+            }
+        };
         let conv = Canonicalizer::new(&bvh, profile).expect("canonicalizer");
         let map = *conv.mapping();
         let m = conv.run(&bvh);
@@ -71,14 +83,26 @@ fn segment_directions_every_rig() {
             let Some(sc) = map[c] else { continue };
             let Some(k) = mapped_below(&map, c) else { continue };
             let sk = map[k].unwrap();
-            let mut worst: f64 = 0.0;
+            let angle = |a: Vec3, b: Vec3| dot(a, b).clamp(-1.0, 1.0).acos().to_degrees();
+            let (mut worst, mut lumbar): (f64, f64) = (0.0, 0.0);
             for t in (0..bvh.frames()).step_by(10) {
-                let (_, sp) = bvh.world(t);
+                let (sg, sp) = bvh.world(t);
                 let cp = m.joint_positions(t);
-                let (Some(a), Some(b)) = (normalized(sub(cp[k], cp[c])), normalized(sub(sp[sk], sp[sc]))) else {
-                    continue;
-                };
-                worst = worst.max(dot(a, b).clamp(-1.0, 1.0).acos().to_degrees());
+                let Some(a) = normalized(sub(cp[k], cp[c])) else { continue };
+                let source = normalized(sub(sp[sk], sp[sc]));
+                if c == PELVIS {
+                    worst = worst.max(angle(a, sg[sc].rotate(pelvis_up)));
+                    lumbar = lumbar.max(source.map_or(0.0, |b| angle(a, b)));
+                } else if let Some(b) = source {
+                    worst = worst.max(angle(a, b));
+                }
+            }
+            if c == PELVIS {
+                println!("{rel:<50} {:>16} -> {:<16} {worst:>9.4}  (against the pelvis up axis; {lumbar:.2} from the source lumbar offset)", JOINT_NAMES[c], JOINT_NAMES[k]);
+                if worst > LIMB_BOUND_DEG {
+                    failures.push(format!("{rel}: pelvis up {worst:.3} deg > {LIMB_BOUND_DEG}"));
+                }
+                continue;
             }
             let limb = LIMBS.contains(&c);
             println!(
@@ -119,7 +143,9 @@ fn leading_frames_are_dropped_per_rig() {
             (3..=5).contains(&d.len()) && d[0].1 == LeadingReason::TPose && d[1..].iter().all(|(_, r)| *r == LeadingReason::Ramp)
         }),
         ("bandai/dataset-1/data/dataset-1_walk_normal_001", "none", |d| d.is_empty()),
-        ("humanoid/lafan1_human_bvh/walk4_subject1", "none", |d| d.is_empty()),
+        ("humanoid/lafan1_human_bvh/walk4_subject1", "the held T-pose up to the 1 s cap: 30", |d| {
+            d.len() == 30 && d.iter().all(|(_, r)| *r == LeadingReason::TPose)
+        }),
         ("cmu/cc/02_01", "none", |d| d.is_empty()),
         ("cmu/cc/07_05", "exactly 1", |d| d.len() == 1),
     ];
