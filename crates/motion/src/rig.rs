@@ -11,7 +11,8 @@
 //! pelvis = "Hips"
 //! left_knee = "LeftLeg"
 //! [frames]                   # optional rest frames: source local axis -> canonical world axis in the
-//! LeftLeg = "x:-y z:-x"      # T-pose, for rigs whose zero pose is far from a T-pose (see canonicalize)
+//! LeftLeg = "x:-y z:-x"      # T-pose, for rigs whose zero pose is far from a T-pose (see canonicalize);
+//! Hips = "x:+y z:+x"         # the pelvis joint's entry gives the pelvis frame's up axis
 //! ```
 //!
 //! Each canonical joint maps to the source joint whose rotation swings the same body segment; source
