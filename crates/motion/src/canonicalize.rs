@@ -16,7 +16,8 @@
 //! bone axis maps onto the canonical segment:
 //! - pelvis: from two axes, the source pelvis joint's own up axis and left (right hip -> left hip).
 //!   The up axis is the profile's `[frames]` entry for the pelvis joint (rigs whose zero pose is not
-//!   upright), else the source world's up axis in the zero pose. It is not the pelvis -> spine
+//!   upright), else the source world's up axis in the zero pose (the spine's direction there when
+//!   that pose is not upright, see `upright_or_spine`). It is not the pelvis -> spine
 //!   vector, because where a rig puts its lowest spine joint varies by rig: LAFAN1's `Spine` sits
 //!   20.6 degrees behind its `Hips` axis, cc's `CC_Base_Waist` 10 degrees ahead, mb31's `LowerBack`
 //!   on the hips; taking up from it tilted the canonical pelvis (and the root orientation) by that
@@ -149,6 +150,10 @@ impl Canonicalizer {
             (norm(v) > 1e-6).then_some(v)
         };
         let upper_left = left_of(13, 14).or_else(|| left_of(16, 17));
+        // Pelvis to the highest mapped torso joint (head, neck, spine3, spine2, spine1), zero pose.
+        let spine_of_pelvis = || {
+            [15usize, 12, 9, 6, 3].iter().find_map(|&c| map[c].map(|_| src_vec(0, c)).filter(|v| norm(*v) > 1e-6))
+        };
 
         let mut rest = [Quat::IDENTITY; NUM_SKELETON_JOINTS];
         let torso = [0usize, 3, 6, 9, 12, 15];
@@ -160,7 +165,7 @@ impl Canonicalizer {
             rest[c] = if c == 0 {
                 let up = match table {
                     Some(m) => Quat::from_matrix(m).conj().rotate([0.0, 1.0, 0.0]),
-                    None => profile.up.unit(),
+                    None => upright_or_spine(profile.up.unit(), spine_of_pelvis()),
                 };
                 let left = left_of(1, 2).ok_or_else(|| invalid("both hips must be mapped and apart".into()))?;
                 if norm(cross(up, left)) < 0.5 * norm(left) {
@@ -295,6 +300,16 @@ pub fn rest_positions() -> [Vec3; NUM_SKELETON_JOINTS] {
         p[j] = if PARENTS[j] < 0 { o[j] } else { add(p[PARENTS[j] as usize], o[j]) };
     }
     p
+}
+
+/// The pelvis up axis of a rig without a `[frames]` entry for its pelvis: the world's up axis when
+/// the zero pose stands upright (the spine within 45 degrees of it), else the spine's direction
+/// (a zero pose lying down or a stick), the best estimate that pose offers.
+fn upright_or_spine(world_up: Vec3, spine: Option<Vec3>) -> Vec3 {
+    match spine.and_then(normalized) {
+        Some(v) if dot(v, world_up) < std::f64::consts::FRAC_1_SQRT_2 => v,
+        _ => world_up,
+    }
 }
 
 /// The offset of a joint's End Site, if it has a non-zero one. Other children (eyes, jaw, facial
