@@ -169,6 +169,7 @@ impl Texts {
             TextSource::Cmu => cmu_trial(stem).and_then(|id| self.table.get(&id).cloned()).unwrap_or_default(),
             TextSource::Tsv => self.table.get(stem).cloned().unwrap_or_default(),
             TextSource::Bandai => bandai_text(stem).into_iter().collect(),
+            TextSource::Lafan1 => lafan1_text(stem).into_iter().collect(),
             TextSource::Humanml3d => s
                 .text_path
                 .as_ref()
@@ -186,6 +187,23 @@ pub fn bandai_text(stem: &str) -> Option<String> {
         return None;
     }
     Some(format!("{}, {} style", parts[1].replace('-', " "), parts[2].replace('-', " ")))
+}
+
+/// `fallAndGetUp2_subject2` -> "fall and get up"; `walk4_subject1` -> "walk" (LAFAN1 take names).
+pub fn lafan1_text(stem: &str) -> Option<String> {
+    let (take, subject) = stem.split_once('_')?;
+    let action = take.trim_end_matches(|c: char| c.is_ascii_digit());
+    if !subject.starts_with("subject") || action.is_empty() || !action.chars().all(|c| c.is_ascii_alphabetic()) {
+        return None;
+    }
+    let mut words = String::new();
+    for c in action.chars() {
+        if c.is_ascii_uppercase() && !words.is_empty() {
+            words.push(' ');
+        }
+        words.push(c.to_ascii_lowercase());
+    }
+    Some(words)
 }
 
 fn capture_id(s: &SourceConfig, stem: &str) -> String {
@@ -402,5 +420,10 @@ mod tests {
             bandai_text("dataset-2_raise-up-both-hands_feminine_001").as_deref(),
             Some("raise up both hands, feminine style")
         );
+        assert_eq!(lafan1_text("walk4_subject1").as_deref(), Some("walk"));
+        assert_eq!(lafan1_text("fallAndGetUp2_subject2").as_deref(), Some("fall and get up"));
+        assert_eq!(lafan1_text("dance1_subject1").as_deref(), Some("dance"));
+        assert_eq!(lafan1_text("07_01"), None);
+        assert_eq!(lafan1_text("walk4_take1"), None);
     }
 }

@@ -14,7 +14,7 @@
 //! format = "bvh"                  # "bvh", "smpl" or "humanoid" (below)
 //! rig = "cmu-mb31"                # or mapping = "my-rig.toml"; absent: auto-detect
 //! fps = 120                       # optional override of the file's rate
-//! text = "cmu"                    # "cmu", "bandai", "humanml3d", "tsv" or "none"
+//! text = "cmu"                    # "cmu", "bandai", "lafan1", "humanml3d", "tsv" or "none"
 //! text_path = "cmu/trial_descriptions.csv"
 //! capture = "cmu-trial"           # "cmu-trial" (the subject_trial id), "file" (default) or "stem"
 //! weight = 1.0
@@ -127,6 +127,8 @@ pub enum TextSource {
     Cmu,
     /// Bandai-Namco file names `dataset-N_{content}_{style}_{NNN}`.
     Bandai,
+    /// LAFAN1 take names `{action}{N}_subject{M}` (`fallAndGetUp2_subject2`): the action in words.
+    Lafan1,
     /// HumanML3D-style `<text_path>/<stem>.txt`, one `caption#tokens#start#end` per line.
     Humanml3d,
     /// A `name<TAB>text` table keyed by file stem.

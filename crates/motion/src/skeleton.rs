@@ -112,7 +112,7 @@ pub fn rest_offsets() -> [Vec3; NUM_SKELETON_JOINTS] {
 /// along their incoming segment: hand along the forearm, head top straight up).
 pub fn segment_child(j: usize) -> Option<usize> {
     match j {
-        0 => Some(3),   // pelvis -> spine1 (the up axis; hips give the left axis)
+        0 => Some(3),   // pelvis -> spine1 (canonicalize takes the pelvis frame from the source pelvis)
         9 => Some(12),  // spine3 -> neck (the collars give the left axis)
         15 | 20 | 21 | 10 | 11 => None,
         _ => children(j).next(),

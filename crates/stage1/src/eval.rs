@@ -70,6 +70,19 @@ pub struct EvalReport {
     pub stride: usize,
     /// Rows: Static, constant velocity, then the model per step count.
     pub rows: Vec<MethodRow>,
+    /// The same rows per corpus source, reductions against that source's Static.
+    pub by_source: Vec<SourceRows>,
+}
+
+/// The evaluation rows of the windows of one corpus source.
+#[derive(Clone, Debug, Serialize)]
+pub struct SourceRows {
+    /// Source name (as in `corpus stats`).
+    pub source: String,
+    /// Windows of this source scored.
+    pub windows: usize,
+    /// Rows in the order of [`EvalReport::rows`].
+    pub rows: Vec<MethodRow>,
 }
 
 impl EvalReport {
@@ -86,6 +99,21 @@ impl EvalReport {
         );
         for r in &self.rows {
             s += &format!("| {} | {:.2} | {:.2} | {:+.1} % | {:+.1} % |\n", r.method, r.h16, r.h32, r.reduction_h16, r.reduction_h32);
+        }
+        if self.by_source.len() > 1 {
+            s += "\nper source, MPJRE H16 / H32 (deg) and H32 vs that source's Static:\n\n| method |";
+            for src in &self.by_source {
+                s += &format!(" {} ({} windows) |", src.source, src.windows);
+            }
+            s += &format!("\n|---|{}\n", "---|".repeat(self.by_source.len()));
+            for (k, r) in self.rows.iter().enumerate() {
+                s += &format!("| {} |", r.method);
+                for src in &self.by_source {
+                    let x = &src.rows[k];
+                    s += &format!(" {:.2} / {:.2} ({:+.1} %) |", x.h16, x.h32, x.reduction_h32);
+                }
+                s += "\n";
+            }
         }
         s
     }
@@ -196,31 +224,60 @@ pub fn evaluate(
     let mut seqs: Vec<usize> = windows.iter().map(|w| w.0).collect();
     seqs.dedup();
     let truth: Vec<&[f32]> = windows.iter().map(|&(s, st)| &corpus.poses(s)[st * POSE_DIM..(st + WINDOW) * POSE_DIM]).collect();
-    let score = |pred_of: &dyn Fn(usize) -> Vec<f32>| -> (f64, f64) {
-        let n = windows.len().max(1) as f64;
-        let (mut a, mut b) = (0.0, 0.0);
-        for (i, t) in truth.iter().enumerate() {
-            let pred = pred_of(i);
-            let fut = &t[HISTORY * POSE_DIM..];
-            a += mpjre_degrees(&pred[..H16 * POSE_DIM], &fut[..H16 * POSE_DIM]);
-            b += mpjre_degrees(&pred, fut);
-        }
-        (a / n, b / n)
+    // Per window (H16, H32) of each method, Static first.
+    let score = |pred_of: &dyn Fn(usize) -> Vec<f32>| -> Vec<(f64, f64)> {
+        truth
+            .iter()
+            .enumerate()
+            .map(|(i, t)| {
+                let pred = pred_of(i);
+                let fut = &t[HISTORY * POSE_DIM..];
+                (mpjre_degrees(&pred[..H16 * POSE_DIM], &fut[..H16 * POSE_DIM]), mpjre_degrees(&pred, fut))
+            })
+            .collect()
     };
-    let (s16, s32) = score(&|i| static_future(&truth[i][..HISTORY * POSE_DIM]));
-    let (c16, c32) = score(&|i| constant_velocity_future(&truth[i][..HISTORY * POSE_DIM]));
-    let row = |method: String, h16: f64, h32: f64| MethodRow { method, h16, h32, reduction_h16: reduction(s16, h16), reduction_h32: reduction(s32, h32) };
-    let mut rows = vec![row("Static".into(), s16, s32), row("Constant velocity".into(), c16, c32)];
+    let mut methods: Vec<(String, Vec<(f64, f64)>)> = vec![
+        ("Static".into(), score(&|i| static_future(&truth[i][..HISTORY * POSE_DIM]))),
+        ("Constant velocity".into(), score(&|i| constant_velocity_future(&truth[i][..HISTORY * POSE_DIM]))),
+    ];
     for &noise_scale in &opts.noise_scales {
         for &steps in &opts.steps {
             let pred = sample_windows(model, store, corpus, text, norm, &windows, steps, noise_scale, opts, progress);
             let per = FUTURE * POSE_DIM;
-            let (m16, m32) = score(&|i| pred[i * per..(i + 1) * per].to_vec());
             let noise = if noise_scale == 1.0 { String::new() } else { format!(", noise x{noise_scale}") };
-            rows.push(row(format!("Motion Expert ({steps} steps{noise})"), m16, m32));
+            methods.push((format!("Motion Expert ({steps} steps{noise})"), score(&|i| pred[i * per..(i + 1) * per].to_vec())));
         }
     }
-    EvalReport { sequences: seqs.len(), windows: windows.len(), stride: opts.stride, rows }
+    // Rows over the windows `keep` selects, reductions against Static over the same windows.
+    let rows_of = |keep: &dyn Fn(usize) -> bool| -> Vec<MethodRow> {
+        let mean = |v: &[(f64, f64)]| {
+            let picked: Vec<(f64, f64)> = v.iter().enumerate().filter(|(i, _)| keep(*i)).map(|(_, x)| *x).collect();
+            let n = picked.len().max(1) as f64;
+            (picked.iter().map(|x| x.0).sum::<f64>() / n, picked.iter().map(|x| x.1).sum::<f64>() / n)
+        };
+        let (s16, s32) = mean(&methods[0].1);
+        methods
+            .iter()
+            .map(|(method, v)| {
+                let (h16, h32) = mean(v);
+                MethodRow { method: method.clone(), h16, h32, reduction_h16: reduction(s16, h16), reduction_h32: reduction(s32, h32) }
+            })
+            .collect()
+    };
+    let rows = rows_of(&|_| true);
+    let source_of = |i: usize| corpus.sequences()[windows[i].0].source.as_str();
+    let mut sources: Vec<&str> = (0..windows.len()).map(source_of).collect();
+    sources.sort_unstable();
+    sources.dedup();
+    let by_source = sources
+        .iter()
+        .map(|&src| SourceRows {
+            source: src.to_string(),
+            windows: (0..windows.len()).filter(|&i| source_of(i) == src).count(),
+            rows: rows_of(&|i| source_of(i) == src),
+        })
+        .collect();
+    EvalReport { sequences: seqs.len(), windows: windows.len(), stride: opts.stride, rows, by_source }
 }
 
 #[cfg(test)]

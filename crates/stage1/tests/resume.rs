@@ -94,6 +94,12 @@ fn resumed_run_equals_uninterrupted_and_loss_falls() {
     assert!(report.windows > 0);
     assert_eq!(report.rows.len(), 3);
     assert!(report.rows.iter().all(|r| r.h16.is_finite() && r.h32.is_finite()));
+    // Per source: the windows add up, and the window-weighted source means pool to the overall row.
+    assert_eq!(report.by_source.iter().map(|s| s.windows).sum::<usize>(), report.windows);
+    for (k, r) in report.rows.iter().enumerate() {
+        let pooled = report.by_source.iter().map(|s| s.rows[k].h32 * s.windows as f64).sum::<f64>() / report.windows as f64;
+        assert!((pooled - r.h32).abs() < 1e-9, "{}: pooled {pooled} vs {}", r.method, r.h32);
+    }
 }
 
 #[test]
