@@ -19,7 +19,7 @@
 //!   upright), else the source world's up axis in the zero pose (the spine's direction there when
 //!   that pose is not upright, see `upright_or_spine`). It is not the pelvis -> spine
 //!   vector, because where a rig puts its lowest spine joint varies by rig: LAFAN1's `Spine` sits
-//!   20.6 degrees behind its `Hips` axis, cc's `CC_Base_Waist` 10 degrees ahead, mb31's `LowerBack`
+//!   20.7 degrees behind its `Hips` axis, cc's `CC_Base_Waist` 10 degrees ahead, mb31's `LowerBack`
 //!   on the hips; taking up from it tilted the canonical pelvis (and the root orientation) by that
 //!   much. So the pelvis -> spine1 segment is the one segment whose direction follows the source
 //!   pelvis frame instead of the source lumbar offset;
