@@ -1,5 +1,6 @@
 //! One real file of every rig in `../shared/data`: detection, segment directions against the
-//! source skeleton, and leading non-motion frame dropping.
+//! source skeleton, joint frames against the source joints' frames, and leading non-motion frame
+//! dropping.
 //!
 //! Segment directions are compared in the world frame: every rig here is Y-up, so the canonical
 //! world (root_orient, trans) is the source world, and comparing world directions is comparing
@@ -127,6 +128,56 @@ fn segment_directions_every_rig() {
     }
     println!("limb bound {LIMB_BOUND_DEG} deg; other-segment bound {OTHER_BOUND_DEG} deg (worst measured {worst_other:.3} deg)");
     assert!(failures.is_empty(), "segment directions off:\n{}", failures.join("\n"));
+}
+
+/// Bound on how far a mapped joint's canonical world rotation strays from the source joint's world
+/// rotation times a per-file constant, degrees. `canonicalize` makes it exact (`W_c = C G_s G_T^-1`);
+/// what is left is the 63-D's f32 axis-angles multiplied down the chain: measured at most 1e-5
+/// degrees on every rig (wrists and elbows, the deepest joints).
+const FRAME_BOUND_DEG: f64 = 1e-3;
+
+/// The retargeting path relies on this: GMR's configs target joint orientations, and the canonical
+/// path's are the source's up to a constant per joint (which the config's rotation offsets absorb).
+#[test]
+fn joint_frames_follow_the_source_every_rig() {
+    let Some(root) = common::shared_data() else { return };
+    let mut failures = Vec::new();
+    for (rel, _) in RIGS {
+        let bvh = Bvh::read(&root.join(format!("{rel}.bvh.gz"))).expect("read");
+        let conv = Canonicalizer::new(&bvh, detect(&bvh).expect("detect")).expect("canonicalizer");
+        let map = *conv.mapping();
+        let m = conv.run(&bvh);
+        let world = |t: usize| {
+            let mut local = [Quat::IDENTITY; NUM_SKELETON_JOINTS];
+            local[0] = m.root_quat(t);
+            for (j, l) in local.iter_mut().enumerate().skip(1) {
+                *l = m.joint_quat(t, j - 1);
+            }
+            wbwam_motion::motion::forward_kinematics(&local, m.root_trans(t)).0
+        };
+        let (w0, (g0, _)) = (world(0), bvh.world(0));
+        let mut worst: f64 = 0.0;
+        let mut worst_joint = "";
+        for t in (0..bvh.frames()).step_by(7) {
+            let (w, (g, _)) = (world(t), bvh.world(t));
+            for c in 0..NUM_SKELETON_JOINTS {
+                let Some(s) = map[c] else { continue };
+                // The constant offset at frame 0 against the one at frame t. BVH rotations come from
+                // f32 half-angle sines (`apply_euler`), so their norms drift by up to 1e-6 down a
+                // chain; normalize before taking the angle, which 2 acos(w) would otherwise inflate.
+                let d = ((w0[c].conj() * g0[s]).conj() * (w[c].conj() * g[s])).normalize();
+                let angle = 2.0 * d.w.abs().min(1.0).acos().to_degrees();
+                if angle > worst {
+                    (worst, worst_joint) = (angle, JOINT_NAMES[c]);
+                }
+            }
+        }
+        println!("{rel:<50} worst {worst:.5} deg ({worst_joint})");
+        if worst > FRAME_BOUND_DEG {
+            failures.push(format!("{rel}: {worst_joint} strays {worst:.4} deg from its source frame"));
+        }
+    }
+    assert!(failures.is_empty(), "joint frames off:\n{}", failures.join("\n"));
 }
 
 #[test]
