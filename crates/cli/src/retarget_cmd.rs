@@ -8,6 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use wbwam_robot::agreement::agreement;
 use wbwam_robot::builtin::RobotSpec;
+use wbwam_robot::gmr::IkConfig;
 use wbwam_robot::humanoid::{read_unitree_csv, write_joint_npz, write_unitree_csv, JointStateMotion};
 use wbwam_robot::retarget::{human_from_bvh, human_from_canonical, LimitSet, RetargetOptions, Retargeted, Retargeter};
 
@@ -39,6 +40,14 @@ pub struct RetargetArgs {
     /// the BVH's own skeleton (cm, Y up) instead of the canonical path with `smplx_to_g1.json`.
     #[arg(long)]
     pub native: bool,
+    /// A GMR IK configuration (JSON, GMR's format) instead of the built-in one: body names of the
+    /// canonical skeleton (SMPL-X) for the canonical path, of the BVH for `--native`.
+    #[arg(long, value_name = "JSON")]
+    pub ik_config: Option<PathBuf>,
+    /// Solve each frame from the previous one only, as GMR does (by default a fresh start from the
+    /// zero pose is also tried and kept when its cost is 20 % lower).
+    #[arg(long)]
+    pub warm_start_only: bool,
     /// Output format for folders: csv or npz.
     #[arg(long, default_value = "csv")]
     pub format: String,
@@ -57,12 +66,21 @@ pub enum Limits {
 
 /// Runs `wbwam retarget`.
 pub fn run(args: &RetargetArgs) -> Result<()> {
-    let spec = RobotSpec::builtin(&args.robot)?;
+    let mut spec = RobotSpec::builtin(&args.robot)?;
+    if let Some(path) = &args.ik_config {
+        let config = IkConfig::load(path)?;
+        if args.native {
+            spec.lafan1_config = Some(config);
+        } else {
+            spec.smplx_config = config;
+        }
+    }
     let options = RetargetOptions {
         limits: match args.limits {
             Limits::Hardware => LimitSet::Hardware,
             Limits::IkModel => LimitSet::IkModel,
         },
+        warm_start_only: args.warm_start_only,
         ..Default::default()
     };
     if args.input.is_dir() {

@@ -146,6 +146,8 @@ pub struct RetargetOptions {
     pub limits: LimitSet,
     /// Solver settings (GMR's by default).
     pub ik: IkOptions,
+    /// Only the warm start from the previous frame, as GMR solves (no fresh start from the zero pose).
+    pub warm_start_only: bool,
 }
 
 /// Quality figures of one retargeted sequence.
@@ -259,6 +261,10 @@ impl<'a> Retargeter<'a> {
             let warm = state.clone();
             let (cost, n) = self.solve_frame(&mut state, frame, &stage1, &stage2, &mut tasks);
             steps += n;
+            if self.options.warm_start_only {
+                states.push(state.clone());
+                continue;
+            }
             // Warm starting can leave a limb pinned on its joint limits in a worse branch (a
             // shoulder at both its pitch and roll bounds) from which damped steps never leave.
             // A second start from the zero joint pose, keeping the root, is taken when clearly

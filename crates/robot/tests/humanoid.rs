@@ -1,6 +1,7 @@
 //! Humanoid joint-state readers and writers: every layout read on the real shared files
 //! (`../shared/data/humanoid`, skipped with a message when absent), generated fixtures in a temp
-//! directory for round trips and malformed input, and the joint-name alias rule.
+//! directory for round trips and malformed input, and the joint-name alias rule. Then the two
+//! LAFAN1 pairs retargeted and compared with Unitree's own retarget of the same clips.
 
 use std::fs;
 use std::io::Read;
@@ -13,7 +14,12 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
 use wbwam_motion::npz::{NpzError, NpzReader};
+use wbwam_motion::rig::RigProfile;
+use wbwam_motion::source::{BvhSource, MotionSource};
 use wbwam_motion::Quat;
+use wbwam_robot::agreement::{agreement, GroupAgreement};
+use wbwam_robot::builtin::RobotSpec;
+use wbwam_robot::retarget::{human_from_bvh, human_from_canonical, LimitSet, RetargetOptions, Retargeted, Retargeter};
 use wbwam_robot::humanoid::{
     canonical_joint_name, read_joint_npz, read_unitree_csv, write_joint_npz, write_unitree_csv,
 };
@@ -600,4 +606,74 @@ fn alias_rule_maps_sdk_lerobot_and_model_spellings() {
     for (raw, want) in cases {
         assert_eq!(canonical_joint_name(raw), want, "{raw:?}");
     }
+}
+
+/// GMR's own LAFAN1 path (`bvh_lafan1_to_g1.json`) against Unitree's retarget of the same clip, as
+/// the issue measured it with GMR on this machine type: per group (legs, waist, arms), mean |joint
+/// difference| in degrees and correlation.
+const GMR_ANCHOR: [(&str, [(f64, f64); 3]); 2] = [
+    ("dance1_subject1", [(4.2, 0.97), (7.6, 0.85), (13.6, 0.85)]),
+    ("walk4_subject1", [(6.9, 0.94), (2.8, 0.87), (9.0, 0.91)]),
+];
+
+/// Per-group agreement of a retarget with Unitree's CSV of the same clip, from source frame `first`.
+fn against_unitree(humanoid: &Path, clip: &str, spec: &RobotSpec, done: &Retargeted, first: usize) -> Vec<GroupAgreement> {
+    let names: Vec<String> = spec.model.joint_names().iter().map(|s| s.to_string()).collect();
+    let theirs = read_unitree_csv(&humanoid.join(format!("g1_lafan1_unitree/{clip}.csv.gz")), &names, 30.0).unwrap();
+    let ours: Vec<Vec<f64>> = done.states.iter().map(|s| s.q.clone()).collect();
+    let theirs: Vec<Vec<f64>> = (0..ours.len()).map(|t| theirs.row(first + t).to_vec()).collect();
+    agreement(&names, &ours, &theirs)
+}
+
+/// How far a path's (|difference| degrees, correlation) may lie from GMR's.
+#[derive(Clone, Copy)]
+enum Slack {
+    /// Either way: a reproduction of GMR.
+    BothWays(f64, f64),
+    /// Only the worse way: a guard on a path that may beat GMR.
+    WorseBy(f64, f64),
+}
+
+impl Slack {
+    fn holds(self, ours: &GroupAgreement, (abs, corr): (f64, f64)) -> bool {
+        match self {
+            Slack::BothWays(a, c) => (ours.mean_abs_deg - abs).abs() <= a && (ours.correlation - corr).abs() <= c,
+            Slack::WorseBy(a, c) => ours.mean_abs_deg - abs <= a && corr - ours.correlation <= c,
+        }
+    }
+}
+
+/// The native path with GMR's own settings (its IK ranges, warm start only) is GMR: it lands on the
+/// anchor within the anchor's rounding plus a little (measured within 0.07 degrees and 0.008). The
+/// canonical path (`smplx_to_g1.json` on the canonical skeleton, the default options) is guarded
+/// loosely around the anchor: it beats GMR in 9 of the 12 figures and trails by at most 0.93
+/// degrees and 0.021 (see the README for what limits it).
+#[test]
+fn lafan1_pairs_retarget_like_gmr() {
+    let Some(humanoid) = humanoid_dir() else { return };
+    let spec = RobotSpec::g1().unwrap();
+    let gmr_settings = RetargetOptions { limits: LimitSet::IkModel, warm_start_only: true, ..Default::default() };
+    let mut failures = Vec::new();
+    for (clip, anchor) in GMR_ANCHOR {
+        let bvh_path = humanoid.join(format!("lafan1_human_bvh/{clip}.bvh.gz"));
+        let bvh = wbwam_motion::bvh::Bvh::read(&bvh_path).unwrap();
+        let native = Retargeter::new(&spec, spec.lafan1_config.as_ref().unwrap(), gmr_settings).run(&human_from_bvh(&bvh, 0.01)).unwrap();
+        let loaded = BvhSource { profile: RigProfile::by_name("lafan1"), fps_override: None }.load(&bvh_path, 30.0).unwrap();
+        let canonical = Retargeter::new(&spec, &spec.smplx_config, RetargetOptions::default()).run(&human_from_canonical(&loaded.motion)).unwrap();
+        let paths = [
+            ("native, GMR's settings", &native, 0, Slack::BothWays(0.1, 0.01)),
+            ("canonical", &canonical, loaded.dropped_leading, Slack::WorseBy(1.0, 0.03)),
+        ];
+        for (path, done, first, slack) in paths {
+            assert_eq!(done.report.limit_violations, 0, "{clip} {path}");
+            assert!(done.report.min_sole_height_m >= -1e-9, "{clip} {path}: sole at {}", done.report.min_sole_height_m);
+            for (g, (abs, corr)) in against_unitree(&humanoid, clip, &spec, done, first).iter().zip(anchor) {
+                println!("{clip} {path:<24} {:<6} {:6.2} / {:.3}   (GMR {abs} / {corr})", g.group, g.mean_abs_deg, g.correlation);
+                if !slack.holds(g, (abs, corr)) {
+                    failures.push(format!("{clip} {path} {}: {:.2} / {:.3} against GMR's {abs} / {corr}", g.group, g.mean_abs_deg, g.correlation));
+                }
+            }
+        }
+    }
+    assert!(failures.is_empty(), "agreement with Unitree's retarget off:\n{}", failures.join("\n"));
 }
