@@ -155,6 +155,24 @@ mod tests {
         assert_eq!((hip1.pos_weight, hip1.rot_weight), (0.0, 10.0));
     }
 
+    /// Our variant differs from GMR's SMPL-X config in the four hip tasks' robot body only.
+    #[test]
+    fn hip_yaw_variant_moves_only_the_hip_tasks() {
+        let gmr = IkConfig::parse(include_str!("../../../assets/robots/gmr/smplx_to_g1.json"), Path::new("smplx_to_g1.json")).unwrap();
+        let ours = IkConfig::parse(include_str!("../../../assets/robots/gmr/smplx_to_g1.hip-yaw.json"), Path::new("hip-yaw")).unwrap();
+        let renamed = |entries: &[IkEntry]| {
+            let mut v: Vec<IkEntry> =
+                entries.iter().map(|e| IkEntry { robot_body: e.robot_body.replace("hip_roll_link", "hip_yaw_link"), ..e.clone() }).collect();
+            v.sort_by(|a, b| a.robot_body.cmp(&b.robot_body));
+            v
+        };
+        assert_eq!(renamed(&ours.stage1), renamed(&gmr.stage1));
+        assert_eq!(renamed(&ours.stage2), renamed(&gmr.stage2));
+        assert_eq!(ours.stage1.iter().filter(|e| e.robot_body.ends_with("hip_yaw_link")).count(), 2);
+        assert!(ours.stage2.iter().all(|e| !e.robot_body.ends_with("hip_roll_link")));
+        assert_eq!((ours.human_scale, ours.human_height_assumption), (gmr.human_scale, gmr.human_height_assumption));
+    }
+
     #[test]
     fn bad_json_names_the_file() {
         let e = IkConfig::parse("{\"robot_root_name\": 3}", Path::new("x.json")).unwrap_err();
