@@ -137,6 +137,24 @@ pub fn create_in_partial(path: &Path) -> Result<File, AtomicError> {
     File::create(path).map_err(at(path))
 }
 
+/// Moves the finished file `from` to `to` inside a folder being written atomically (creating `to`'s
+/// folders): a rename, or a copy and a removal when the two are on different file systems (an
+/// encoder's temporary folder).
+pub fn move_file(from: &Path, to: &Path) -> Result<(), AtomicError> {
+    if let Some(parent) = to.parent() {
+        fs::create_dir_all(parent).map_err(at(parent))?;
+    }
+    match fs::rename(from, to) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == io::ErrorKind::CrossesDevices => {
+            fs::copy(from, to).map_err(at(to))?;
+            File::open(to).and_then(|f| f.sync_all()).map_err(at(to))?;
+            fs::remove_file(from).map_err(at(from))
+        }
+        Err(source) => Err(AtomicError { path: from.to_path_buf(), source }),
+    }
+}
+
 /// Moves the finished folder `from` onto `target`, replacing what was there: the old folder is set
 /// aside first (`NAME.old-PID`), put back if the swap fails, and removed once the new one is in place.
 pub fn replace_dir(from: &Path, target: &Path) -> Result<(), AtomicError> {
@@ -326,5 +344,17 @@ mod tests {
         assert!(replace_dir(&tmp.path().join("missing"), &target).is_err());
         assert_eq!(fs::read(target.join("keep")).unwrap(), b"k");
         assert_eq!(names(tmp.path()), ["out"]);
+    }
+
+    #[test]
+    fn a_moved_file_lands_in_a_new_folder() {
+        let tmp = tempfile::tempdir().unwrap();
+        let from = tmp.path().join("episode.mp4");
+        fs::write(&from, b"video").unwrap();
+        let to = tmp.path().join("ds.partial/videos/chunk-000/episode.mp4");
+        move_file(&from, &to).unwrap();
+        assert_eq!(fs::read(&to).unwrap(), b"video");
+        assert!(!from.exists());
+        assert!(move_file(&from, &to).unwrap_err().to_string().contains("episode.mp4"));
     }
 }
