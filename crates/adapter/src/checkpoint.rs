@@ -18,7 +18,7 @@ use wbwam_models::adapter::{Adapter, AdapterConfig};
 use wbwam_motion::skeleton::POSE_DIM;
 
 use crate::normalize::Normalizer;
-use crate::train::TrainConfig;
+use crate::train_config::TrainConfig;
 use crate::{io_err, AdapterError, Result};
 
 /// The `format` string of `config.json`.

@@ -6,6 +6,7 @@
 //! - [`pairs`]: the on-disk store of (joint state, 63-D) pairs, a corpus plus aligned `dof` shards.
 //! - [`joints`]: which canonical joints a robot cannot express, and the body-part groups.
 //! - [`normalize`]: z-score statistics of input and output, one owner of both directions.
+//! - [`train_config`]: the training settings, stored in checkpoints.
 //! - [`train`]: AdamW on normalized MSE, held-out checks, `metrics.jsonl`.
 //! - [`checkpoint`]: the checkpoint directory (config, weights, normalization), written atomically.
 //! - [`apply`]: a loaded checkpoint applied to a `(T, d_e)` array, with input reordering.
@@ -22,6 +23,7 @@ pub mod make;
 pub mod normalize;
 pub mod pairs;
 pub mod train;
+pub mod train_config;
 
 use std::path::PathBuf;
 
