@@ -17,6 +17,7 @@ pub mod mjcf;
 pub mod model;
 pub mod retarget;
 pub mod urdf;
+mod xml;
 
 pub use kinematics::{Pose, RobotState};
 pub use model::{Body, BodyKind, Joint, ModelError, RobotModel};

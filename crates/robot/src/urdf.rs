@@ -21,8 +21,8 @@ use roxmltree::Node;
 use wbwam_motion::rotation::normalized;
 use wbwam_motion::{Axis, EulerOrder, Quat, Vec3};
 
-use crate::mjcf::{elements, file_stem, parse_xml, Unknown, Xml};
 use crate::model::{Body, BodyKind, Joint, ModelError, RobotModel};
+use crate::xml::{elements, file_stem, parse_xml, Unknown, Xml};
 
 /// Loads a URDF file.
 pub fn load(path: &Path) -> Result<RobotModel, ModelError> {
