@@ -13,6 +13,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use wbwam_atomic::PartialDir;
 use wbwam_engine::params::ParamStore;
 use wbwam_models::adapter::{Adapter, AdapterConfig};
 use wbwam_motion::skeleton::POSE_DIM;
@@ -73,36 +74,16 @@ fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
 }
 
 impl AdapterCheckpoint {
-    /// Writes the checkpoint to `dir` atomically: into the sibling `.<name>.tmp-<pid>`, then
-    /// renamed over `dir` (an existing checkpoint is moved aside first and deleted after).
+    /// Writes the checkpoint to `dir` atomically: into the sibling `<name>.partial`, files fsynced,
+    /// then renamed over `dir` (an existing checkpoint is moved aside first and deleted after).
     pub fn save(&self, dir: &Path) -> Result<()> {
-        let parent = match dir.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
-        fs::create_dir_all(&parent).map_err(io_err(&parent))?;
-        let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("checkpoint");
-        let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
-        if tmp.exists() {
-            fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
-        }
-        fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
-        let write = |file: &str, bytes: &[u8]| -> Result<()> {
-            let p = tmp.join(file);
-            fs::write(&p, bytes).map_err(io_err(p))
-        };
+        let partial = PartialDir::create(dir)?;
+        let write = |file: &str, bytes: &[u8]| partial.write(file, bytes);
         write(CONFIG_FILE, &serde_json::to_vec_pretty(&self.config).expect("config serializes"))?;
         let meta = HashMap::from([("format".to_string(), CHECKPOINT_FORMAT.to_string()), ("step".to_string(), self.config.step.to_string())]);
         write(MODEL_FILE, &self.store.to_safetensors(Some(meta)))?;
         write(NORMALIZER_FILE, &serde_json::to_vec_pretty(&self.normalizer).expect("normalizer serializes"))?;
-        let old = parent.join(format!(".{name}.old-{}", std::process::id()));
-        if dir.exists() {
-            fs::rename(dir, &old).map_err(io_err(dir))?;
-        }
-        fs::rename(&tmp, dir).map_err(io_err(dir))?;
-        if old.exists() {
-            fs::remove_dir_all(&old).map_err(io_err(&old))?;
-        }
+        partial.commit()?;
         Ok(())
     }
 

@@ -38,6 +38,9 @@ pub enum AdapterError {
         /// The OS error.
         source: std::io::Error,
     },
+    /// An atomic write (of a pair store or a checkpoint) failed.
+    #[error("{0}")]
+    Atomic(#[from] wbwam_atomic::AtomicError),
     /// A JSON file did not parse or did not match its structure.
     #[error("{path}: bad JSON: {source}")]
     Json {

@@ -29,15 +29,15 @@
 //! the corpus.
 
 use std::collections::HashMap;
-use std::fs::{self, File};
-use std::io::Write;
+use std::fs;
 use std::path::{Path, PathBuf};
 
 use safetensors::tensor::{Dtype, TensorView};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use wbwam_corpus::split::Split;
-use wbwam_corpus::store::{install, remove_siblings, write_corpus, Corpus, CorpusMeta, SequenceEntry, SequenceRecord, Totals};
+use wbwam_atomic::PartialDir;
+use wbwam_corpus::store::{write_corpus, Corpus, CorpusMeta, SequenceEntry, SequenceRecord, Totals};
 use wbwam_engine::params::read_f32_into;
 use wbwam_motion::skeleton::POSE_DIM;
 use wbwam_motion::CanonicalMotion;
@@ -167,16 +167,12 @@ fn check_sequence(s: &PairSequence, d_e: usize) -> Result<()> {
     Ok(())
 }
 
-/// Parent directory and final name of `dir`.
-fn split_dir(dir: &Path) -> Result<(PathBuf, String)> {
-    let name = dir.file_name().and_then(|n| n.to_str()).ok_or_else(|| AdapterError::BadInput {
-        reason: format!("pairs directory {} must end in a directory name", dir.display()),
-    })?;
-    let parent = match dir.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    Ok((parent, name.to_string()))
+/// `dir` must end in a directory name (the store is built beside it as `<name>.partial`).
+fn check_dir_name(dir: &Path) -> Result<()> {
+    if dir.file_name().and_then(|n| n.to_str()).is_none() {
+        return Err(AdapterError::BadInput { reason: format!("pairs directory {} must end in a directory name", dir.display()) });
+    }
+    Ok(())
 }
 
 /// An existing `dir` may be replaced only if it is an empty directory or a pair store.
@@ -189,35 +185,13 @@ fn check_replaceable(dir: &Path) -> Result<()> {
 }
 
 
-/// Removes the temporary directory of a failed write when dropped.
-struct PartialDir {
-    path: PathBuf,
-    armed: bool,
-}
-
-impl Drop for PartialDir {
-    fn drop(&mut self) {
-        if self.armed {
-            // Best effort on an error path; the next write removes leftovers anyway.
-            let _ = fs::remove_dir_all(&self.path);
-        }
-    }
-}
-
-/// Creates `path` with `bytes` and fsyncs it.
-fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
-    let mut f = File::create(path).map_err(io_err(path))?;
-    f.write_all(bytes).map_err(io_err(path))?;
-    f.sync_all().map_err(io_err(path))
-}
-
 fn sha256_hex(bytes: &[u8]) -> String {
     Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// Writes `sequences` as a pair store at `dir` for `robot` with joint order `joint_names`,
-/// atomically: everything goes to the sibling `<dir>.partial-<pid>`, `pairs.json` last, then an
-/// existing store at `dir` is swapped out by renames. Sequences may come in any order (they are
+/// atomically: everything goes to the sibling `<dir>.partial`, `pairs.json` last, then an
+/// existing store at `dir` is swapped out by renames ([`PartialDir`]). Sequences may come in any order (they are
 /// stored sorted by id). Refuses to replace a non-empty directory that is not a pair store.
 pub fn write_pairs(dir: &Path, robot: &str, joint_names: &[impl AsRef<str>], sequences: Vec<PairSequence>) -> Result<PairsSummary> {
     let joint_names: Vec<String> = joint_names.iter().map(|n| n.as_ref().to_string()).collect();
@@ -226,86 +200,91 @@ pub fn write_pairs(dir: &Path, robot: &str, joint_names: &[impl AsRef<str>], seq
     for s in &sequences {
         check_sequence(s, d_e)?;
     }
-    let (parent, name) = split_dir(dir)?;
+    check_dir_name(dir)?;
     check_replaceable(dir)?;
-    fs::create_dir_all(&parent).map_err(io_err(&parent))?;
-    remove_siblings(&parent, &format!("{name}.partial-"))?;
-    let tmp = parent.join(format!("{name}.partial-{}", std::process::id()));
-    let mut guard = PartialDir { path: tmp.clone(), armed: true };
-    fs::create_dir_all(tmp.join(DOF_DIR)).map_err(io_err(tmp.join(DOF_DIR)))?;
+    let partial = PartialDir::create(dir)?;
+    let tmp = partial.path();
+    // A failed write leaves nothing behind: its partial folder is removed (best effort).
+    let written = (|| -> Result<PairsSummary> {
+        fs::create_dir_all(tmp.join(DOF_DIR)).map_err(io_err(tmp.join(DOF_DIR)))?;
 
-    // The 63-D side: a corpus, which validates, sorts, splits and shards the sequences.
-    let mut dof_of: HashMap<String, Vec<f32>> = HashMap::with_capacity(sequences.len());
-    let mut records = Vec::with_capacity(sequences.len());
-    for s in sequences {
-        if dof_of.insert(s.id.clone(), s.dof).is_some() {
-            return Err(AdapterError::BadSequence { id: s.id, reason: "id given twice".into() });
+        // The 63-D side: a corpus, which validates, sorts, splits and shards the sequences.
+        let mut dof_of: HashMap<String, Vec<f32>> = HashMap::with_capacity(sequences.len());
+        let mut records = Vec::with_capacity(sequences.len());
+        for s in sequences {
+            if dof_of.insert(s.id.clone(), s.dof).is_some() {
+                return Err(AdapterError::BadSequence { id: s.id, reason: "id given twice".into() });
+            }
+            records.push(SequenceRecord {
+                id: s.id,
+                source: s.source,
+                file: s.file,
+                capture: s.capture,
+                texts: s.texts,
+                weight: 1.0,
+                motion: CanonicalMotion { fps: s.fps, poses: s.poses, root_orient: s.root_orient, trans: s.trans },
+            });
         }
-        records.push(SequenceRecord {
-            id: s.id,
-            source: s.source,
-            file: s.file,
-            capture: s.capture,
-            texts: s.texts,
-            weight: 1.0,
-            motion: CanonicalMotion { fps: s.fps, poses: s.poses, root_orient: s.root_orient, trans: s.trans },
-        });
-    }
-    let meta = CorpusMeta {
-        sources: serde_json::Value::Null,
-        rejections: serde_json::json!([]),
-        build: serde_json::json!({ "pairs_for_robot": robot, "joint_names": &joint_names }),
-    };
-    let corpus_summary = write_corpus(&tmp.join(MOTION_DIR), records, meta)?;
+        let meta = CorpusMeta {
+            sources: serde_json::Value::Null,
+            rejections: serde_json::json!([]),
+            build: serde_json::json!({ "pairs_for_robot": robot, "joint_names": &joint_names }),
+        };
+        let corpus_summary = write_corpus(&tmp.join(MOTION_DIR), records, meta)?;
 
-    // The robot side: one dof shard per corpus shard, rows in the corpus's order.
-    let corpus = Corpus::open(&tmp.join(MOTION_DIR))?;
-    let mut dof_shards = Vec::with_capacity(corpus.info().shards.len());
-    for (k, shard) in corpus.info().shards.iter().enumerate() {
-        let mut bytes = Vec::with_capacity(shard.frames * d_e * 4);
-        for e in corpus.sequences().iter().filter(|e| e.shard == k) {
-            let dof = dof_of.get(&e.id).ok_or_else(|| AdapterError::BadSequence { id: e.id.clone(), reason: "not in the input".into() })?;
-            debug_assert_eq!(dof.len(), e.frames * d_e, "checked against the poses above");
-            bytes.extend(dof.iter().flat_map(|v| v.to_le_bytes()));
+        // The robot side: one dof shard per corpus shard, rows in the corpus's order.
+        let corpus = Corpus::open(&tmp.join(MOTION_DIR))?;
+        let mut dof_shards = Vec::with_capacity(corpus.info().shards.len());
+        for (k, shard) in corpus.info().shards.iter().enumerate() {
+            let mut bytes = Vec::with_capacity(shard.frames * d_e * 4);
+            for e in corpus.sequences().iter().filter(|e| e.shard == k) {
+                let dof = dof_of.get(&e.id).ok_or_else(|| AdapterError::BadSequence { id: e.id.clone(), reason: "not in the input".into() })?;
+                debug_assert_eq!(dof.len(), e.frames * d_e, "checked against the poses above");
+                bytes.extend(dof.iter().flat_map(|v| v.to_le_bytes()));
+            }
+            let file = format!("{DOF_DIR}/shard-{k:05}.safetensors");
+            let path = tmp.join(&file);
+            let st_err = |e: safetensors::SafeTensorError| AdapterError::Invalid { path: path.clone(), reason: e.to_string() };
+            let view = TensorView::new(Dtype::F32, vec![shard.frames, d_e], &bytes).map_err(st_err)?;
+            let st_meta = HashMap::from([("robot".to_string(), robot.to_string()), ("joint_names".to_string(), serde_json::to_string(&joint_names).expect("strings serialize"))]);
+            let out = safetensors::serialize(vec![(DOF_TENSOR, view)], &Some(st_meta)).map_err(st_err)?;
+            partial.write(&file, &out)?;
+            dof_shards.push(DofShardInfo { file, frames: shard.frames, bytes: out.len() as u64, sha256: sha256_hex(&out) });
         }
-        let file = format!("{DOF_DIR}/shard-{k:05}.safetensors");
-        let path = tmp.join(&file);
-        let st_err = |e: safetensors::SafeTensorError| AdapterError::Invalid { path: path.clone(), reason: e.to_string() };
-        let view = TensorView::new(Dtype::F32, vec![shard.frames, d_e], &bytes).map_err(st_err)?;
-        let st_meta = HashMap::from([("robot".to_string(), robot.to_string()), ("joint_names".to_string(), serde_json::to_string(&joint_names).expect("strings serialize"))]);
-        let out = safetensors::serialize(vec![(DOF_TENSOR, view)], &Some(st_meta)).map_err(st_err)?;
-        write_synced(&path, &out)?;
-        dof_shards.push(DofShardInfo { file, frames: shard.frames, bytes: out.len() as u64, sha256: sha256_hex(&out) });
+        drop(corpus);
+
+        let summary = PairsSummary {
+            robot: robot.to_string(),
+            d_e,
+            sequences: corpus_summary.sequences,
+            frames: corpus_summary.frames,
+            train: corpus_summary.train,
+            heldout: corpus_summary.heldout,
+        };
+        let info = PairsInfo {
+            format_version: FORMAT_VERSION,
+            layout: "motion/ is a wbwam corpus of the 63-D side (poses, root_orient, trans, index.jsonl, split by capture); \
+                     dof/shard-NNNNN.safetensors holds tensor dof (N, d_e) float32 little-endian, row r = robot joint state \
+                     (radians, joint_names order) of row r of motion/frames/shard-NNNNN.safetensors"
+                .into(),
+            robot: robot.to_string(),
+            joint_names,
+            d_e,
+            lacking_joints: lacking_joints(robot),
+            dof_shards,
+            summary: summary.clone(),
+        };
+        let mut text = serde_json::to_vec_pretty(&info).expect("pairs info serializes");
+        text.push(b'\n');
+        partial.write(PAIRS_FILE, &text)?;
+        Ok(summary)
+    })();
+    if written.is_err() {
+        let _ = fs::remove_dir_all(partial.path());
     }
-    drop(corpus);
 
-    let summary = PairsSummary {
-        robot: robot.to_string(),
-        d_e,
-        sequences: corpus_summary.sequences,
-        frames: corpus_summary.frames,
-        train: corpus_summary.train,
-        heldout: corpus_summary.heldout,
-    };
-    let info = PairsInfo {
-        format_version: FORMAT_VERSION,
-        layout: "motion/ is a wbwam corpus of the 63-D side (poses, root_orient, trans, index.jsonl, split by capture); \
-                 dof/shard-NNNNN.safetensors holds tensor dof (N, d_e) float32 little-endian, row r = robot joint state \
-                 (radians, joint_names order) of row r of motion/frames/shard-NNNNN.safetensors"
-            .into(),
-        robot: robot.to_string(),
-        joint_names,
-        d_e,
-        lacking_joints: lacking_joints(robot),
-        dof_shards,
-        summary: summary.clone(),
-    };
-    let mut text = serde_json::to_vec_pretty(&info).expect("pairs info serializes");
-    text.push(b'\n');
-    write_synced(&tmp.join(PAIRS_FILE), &text)?;
-
-    install(&tmp, dir, &parent, &name)?;
-    guard.armed = false;
+    let summary = written?;
+    partial.commit()?;
     Ok(summary)
 }
 
