@@ -10,6 +10,8 @@
 //! - [`checkpoint`]: the checkpoint directory (config, weights, normalization), written atomically.
 //! - [`apply`]: a loaded checkpoint applied to a `(T, d_e)` array, with input reordering.
 //! - [`eval`]: geodesic MPJRE on held-out pairs beside the mean-pose and nearest-neighbour baselines.
+//! - [`robot_motion`]: a checkpoint on robot motion files: the corpus's adapter, canonical motion
+//!   with its root, the external check against human capture.
 //!
 //! The model itself (`Linear(d_e,128) - ReLU - Linear(128,128) - ReLU - Linear(128,63)`) is
 //! `wbwam_models::adapter`.
@@ -21,6 +23,7 @@ pub mod joints;
 pub mod make;
 pub mod normalize;
 pub mod pairs;
+pub mod robot_motion;
 pub mod train;
 
 use std::path::PathBuf;
@@ -140,6 +143,9 @@ pub enum AdapterError {
         /// Step.
         step: u64,
     },
+    /// A robot motion file could not be read, or a human one retargeted.
+    #[error(transparent)]
+    Pipeline(#[from] wbwam_robot::pipeline::PipelineError),
 }
 
 /// `Result` with [`AdapterError`].

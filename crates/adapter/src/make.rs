@@ -4,14 +4,24 @@
 use rayon::prelude::*;
 use wbwam_corpus::store::Corpus;
 use wbwam_robot::builtin::RobotSpec;
-use wbwam_robot::retarget::{human_from_canonical, RetargetOptions, RetargetReport, Retargeter};
+use wbwam_robot::retarget::{human_from_canonical, RetargetError, RetargetOptions, RetargetReport, Retargeter};
 
 use crate::pairs::PairSequence;
+
+/// A corpus sequence the retargeter refused.
+#[derive(Debug, thiserror::Error)]
+#[error("{id}: {source}")]
+pub struct Unretargetable {
+    /// The sequence id.
+    pub id: String,
+    /// What the retargeter said.
+    pub source: RetargetError,
+}
 
 /// One retargeted corpus sequence's outcome.
 pub struct Made {
     /// The pair sequence, or why the sequence could not be retargeted.
-    pub pairs: Result<PairSequence, String>,
+    pub pairs: Result<PairSequence, Unretargetable>,
     /// Retargeting quality, when it ran.
     pub report: Option<RetargetReport>,
 }
@@ -34,7 +44,7 @@ pub fn pairs_from_corpus(
             let out = Retargeter::new(spec, &spec.smplx_config, options).run(&human);
             progress();
             match out {
-                Err(e) => Made { pairs: Err(format!("{}: {e}", record.id)), report: None },
+                Err(source) => Made { pairs: Err(Unretargetable { id: record.id, source }), report: None },
                 Ok(done) => {
                     let dof = done.states.iter().flat_map(|s| s.q.iter().map(|&q| q as f32)).collect();
                     let m = record.motion;
@@ -57,4 +67,43 @@ pub fn pairs_from_corpus(
             }
         })
         .collect()
+}
+
+/// Retargeting quality over the sequences that made pairs.
+#[derive(Clone, Copy, Debug)]
+pub struct MadeQuality {
+    /// Frames retargeted.
+    pub frames: usize,
+    /// Mean body position error, frame-weighted, cm.
+    pub mean_position_error_cm: f64,
+    /// Joint-limit violations.
+    pub limit_violations: usize,
+    /// Frames whose root was raised off the ground.
+    pub lifted_frames: usize,
+    /// Lowest sole height over all frames, m.
+    pub min_sole_height_m: f64,
+}
+
+/// Splits [`pairs_from_corpus`]'s outcomes into the pair sequences (to store), their quality, and
+/// the sequences that could not be retargeted.
+pub fn collect(made: Vec<Made>) -> (Vec<PairSequence>, MadeQuality, Vec<Unretargetable>) {
+    let mut q = MadeQuality { frames: 0, mean_position_error_cm: 0.0, limit_violations: 0, lifted_frames: 0, min_sole_height_m: f64::INFINITY };
+    let (mut sequences, mut skipped) = (Vec::new(), Vec::new());
+    for m in made {
+        match m.pairs {
+            Ok(p) => {
+                if let Some(r) = &m.report {
+                    q.frames += r.frames;
+                    q.mean_position_error_cm += r.mean_position_error_cm * r.frames as f64;
+                    q.limit_violations += r.limit_violations;
+                    q.lifted_frames += r.lifted_frames;
+                    q.min_sole_height_m = q.min_sole_height_m.min(r.min_sole_height_m);
+                }
+                sequences.push(p);
+            }
+            Err(e) => skipped.push(e),
+        }
+    }
+    q.mean_position_error_cm /= q.frames.max(1) as f64;
+    (sequences, q, skipped)
 }

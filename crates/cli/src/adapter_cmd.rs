@@ -3,17 +3,13 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use wbwam_adapter::checkpoint::AdapterCheckpoint;
 use wbwam_adapter::eval::{evaluate, EvalOptions, MAX_NEIGHBOURS};
 use wbwam_adapter::pairs::PairSet;
+use wbwam_adapter::robot_motion::external_check;
 use wbwam_adapter::train::{train, Event, TrainConfig};
-use wbwam_motion::skeleton::POSE_DIM;
-use wbwam_motion::CanonicalMotion;
 use wbwam_robot::builtin::RobotSpec;
-use wbwam_robot::humanoid::{canonical_joint_name, read_joint_npz, read_unitree_csv, JointStateMotion};
-use wbwam_robot::lerobot::read_lerobot_episode;
-use wbwam_robot::retarget::canonical_root_from_robot;
+use wbwam_robot::pipeline::{read_joint_states, retarget_file};
 
 /// The `wbwam adapter` subcommands.
 #[derive(clap::Subcommand)]
@@ -148,12 +144,7 @@ fn train_cmd(robot: &str, pairs_dir: &Path, out: &Path, config: &TrainConfig) ->
         "adapter: robot {}, d_e {}, {} train / {} held-out frames; {} steps of {} frames, lr {:.1e}",
         s.robot, s.d_e, s.train.frames, s.heldout.frames, config.steps, config.batch, config.lr
     );
-    let bar = ProgressBar::new(config.steps);
-    bar.set_style(
-        ProgressStyle::with_template("train [{bar:30}] {pos}/{len} steps {msg} (eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
+    let bar = crate::bar(config.steps, "train [{bar:30}] {pos}/{len} steps {msg} (eta {eta})");
     let summary = train(&pairs, robot, config, out, &mut |e| match e {
         Event::Step(r) => {
             bar.set_position(r.step);
@@ -195,56 +186,12 @@ fn eval_cmd(ck_dir: &Path, pairs_dir: &Path, json: bool, opts: &EvalOptions) -> 
     Ok(())
 }
 
-/// Reads a robot motion by its form: a directory is a LeRobot dataset, `.npz` a joint npz, anything
-/// else a Unitree CSV whose joint columns are the adapter's joints in order.
-fn read_motion(input: &Path, joint_names: &[String], fps: f64, episode: usize) -> Result<JointStateMotion> {
-    let name = input.to_string_lossy().to_ascii_lowercase();
-    let motion = if input.is_dir() {
-        read_lerobot_episode(input, episode)?
-    } else if name.ends_with(".npz") {
-        read_joint_npz(input)?
-    } else {
-        read_unitree_csv(input, joint_names, fps)?
-    };
-    Ok(motion)
-}
-
 fn apply_cmd(ck_dir: &Path, input: &Path, out: &Path, fps: f64, episode: usize) -> Result<()> {
     let ck = load_checkpoint(ck_dir)?;
-    let motion = read_motion(input, ck.joint_names(), fps, episode).with_context(|| format!("reading robot motion {}", input.display()))?;
-    // Names are matched by their model form (`kLeftHipPitch` = `left_hip_pitch_joint`), each input
-    // column renamed to the checkpoint's spelling of the same joint.
-    let names: Vec<String> = motion
-        .joint_names
-        .iter()
-        .map(|n| {
-            let c = canonical_joint_name(n);
-            ck.joint_names().iter().find(|j| canonical_joint_name(j) == c).cloned().unwrap_or_else(|| n.clone())
-        })
-        .collect();
-    let dof: Vec<f32> = motion.dof_pos.iter().map(|&v| v as f32).collect();
-    let poses = ck.apply_named(&names, &dof).with_context(|| format!("applying G_e to {}", input.display()))?;
-    let frames = poses.len() / POSE_DIM;
-    // The root rides beside the 63-D: from the robot's floating base when the file has one and the
-    // robot is built in, else zero (the note below says so).
-    let spec = RobotSpec::builtin(&ck.config.robot).ok();
-    let (root_orient, trans, root_note) = match (&motion.root_pos, &motion.root_quat, &spec) {
-        (Some(pos), Some(quat), Some(spec)) => {
-            let mut ro = Vec::with_capacity(frames * 3);
-            let mut tr = Vec::with_capacity(frames * 3);
-            for (p, q) in pos.iter().zip(quat) {
-                let (t, r) = canonical_root_from_robot(&spec.smplx_config, *p, *q);
-                ro.extend(r.to_axis_angle().map(|v| v as f32));
-                tr.extend(t.map(|v| v as f32));
-            }
-            (ro, tr, "root from the robot's floating base")
-        }
-        (Some(_), Some(_), None) => (vec![0.0; frames * 3], vec![0.0; frames * 3], "root zero (robot not built in: no IK config for the pelvis offset)"),
-        _ => (vec![0.0; frames * 3], vec![0.0; frames * 3], "root zero (the input has no floating base)"),
-    };
-    let canonical = CanonicalMotion { fps: motion.fps, poses, root_orient, trans };
+    let motion = read_joint_states(input, ck.joint_names(), fps, episode).with_context(|| format!("reading robot motion {}", input.display()))?;
+    let (canonical, root) = ck.canonical_motion(&motion).with_context(|| format!("applying G_e to {}", input.display()))?;
     wbwam_motion::npz::write_canonical_npz(out, &canonical, &format!("G_e adapter ({})", ck.config.robot)).with_context(|| format!("writing {}", out.display()))?;
-    println!("{}: {frames} frames at {} fps -> {} ({root_note})", input.display(), motion.fps, out.display());
+    println!("{}: {} frames at {} fps -> {} ({})", input.display(), canonical.frames(), motion.fps, out.display(), root.describe());
     Ok(())
 }
 
@@ -252,42 +199,21 @@ fn pairs_cmd(corpus_dir: &Path, robot: &str, exclude: &[String], out: &Path) -> 
     let corpus = wbwam_corpus::store::Corpus::open(corpus_dir).with_context(|| format!("opening corpus {}", corpus_dir.display()))?;
     let spec = RobotSpec::builtin(robot)?;
     let n = corpus.sequences().iter().filter(|s| !exclude.contains(&s.source)).count();
-    let bar = ProgressBar::new(n as u64);
-    bar.set_style(ProgressStyle::with_template("retargeting {bar:40} {pos}/{len} sequences {elapsed} (eta {eta})").expect("valid template"));
+    let bar = crate::bar(n as u64, "retargeting {bar:40} {pos}/{len} sequences {elapsed} (eta {eta})");
     let start = std::time::Instant::now();
     let made = wbwam_adapter::make::pairs_from_corpus(&corpus, &spec, Default::default(), exclude, &|| bar.inc(1));
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
-    let mut sequences = Vec::new();
-    let (mut frames, mut err_cm, mut violations, mut lifted, mut low) = (0usize, 0.0, 0usize, 0usize, f64::INFINITY);
-    for m in made {
-        match m.pairs {
-            Ok(p) => {
-                if let Some(r) = &m.report {
-                    frames += r.frames;
-                    err_cm += r.mean_position_error_cm * r.frames as f64;
-                    violations += r.limit_violations;
-                    lifted += r.lifted_frames;
-                    low = low.min(r.min_sole_height_m);
-                }
-                sequences.push(p);
-            }
-            Err(e) => eprintln!("skipped: {e}"),
-        }
+    let (sequences, quality, skipped) = wbwam_adapter::make::collect(made);
+    for e in &skipped {
+        eprintln!("skipped: {e}");
     }
-    let names = spec.model.joint_names();
-    let summary = wbwam_adapter::pairs::write_pairs(out, &spec.name, &names, sequences)?;
+    let summary = wbwam_adapter::pairs::write_pairs(out, &spec.name, &spec.model.joint_names(), sequences)?;
+    let threads = rayon::current_num_threads();
+    println!("{n} sequences, {} frames retargeted onto {} in {secs:.1} s ({:.0} frames/s on {threads} threads) -> {}", quality.frames, spec.name, quality.frames as f64 / secs, out.display());
     println!(
-        "{} sequences, {frames} frames retargeted onto {} in {secs:.1} s ({:.0} frames/s on {} threads) -> {}",
-        n,
-        spec.name,
-        frames as f64 / secs,
-        rayon::current_num_threads(),
-        out.display()
-    );
-    println!(
-        "  body position error {:.1} cm (frame-weighted); limit violations {violations}; lowest sole {low:.3} m; {lifted} frames lifted off the ground",
-        err_cm / frames.max(1) as f64
+        "  body position error {:.1} cm (frame-weighted); limit violations {}; lowest sole {:.3} m; {} frames lifted off the ground",
+        quality.mean_position_error_cm, quality.limit_violations, quality.min_sole_height_m, quality.lifted_frames
     );
     println!("  {summary:?}");
     Ok(())
@@ -295,50 +221,22 @@ fn pairs_cmd(corpus_dir: &Path, robot: &str, exclude: &[String], out: &Path) -> 
 
 fn check_cmd(ck_dir: &Path, robot_motion: &Path, fps: f64, human: &Path, rig: &crate::RigArgs) -> Result<()> {
     let ck = load_checkpoint(ck_dir)?;
-    let motion = read_motion(robot_motion, ck.joint_names(), fps, 0).with_context(|| format!("reading robot motion {}", robot_motion.display()))?;
-    if (motion.fps - wbwam_motion::CANONICAL_FPS).abs() > 1e-9 {
-        anyhow::bail!("{}: the check compares frame for frame at 30 fps, this clip is {} fps", robot_motion.display(), motion.fps);
+    let motion = read_joint_states(robot_motion, ck.joint_names(), fps, 0).with_context(|| format!("reading robot motion {}", robot_motion.display()))?;
+    let loaded = crate::load_any(human, rig, wbwam_motion::CANONICAL_FPS)?;
+    // wbwam's own retarget of the human clip, when the robot is built in.
+    let own = match RobotSpec::builtin(&ck.config.robot) {
+        Ok(spec) => Some((retarget_file(human, &spec, Default::default(), rig.profile()?.as_ref(), false)?, spec)),
+        Err(_) => None,
+    };
+    let c = external_check(&ck, &motion, &loaded, own.as_ref().map(|(done, spec)| (spec, done)))?;
+    println!("{} (G_e) against {} ({} frames from source frame {}):", robot_motion.display(), human.display(), c.frames, c.first_source_frame);
+    let expressed = c.per_joint.iter().filter(|j| !j.2).count();
+    println!("  MPJRE all 21 joints {:.2} deg; the {expressed} the robot expresses {:.2} deg", c.all_deg, c.expressed_deg);
+    if let Some(own) = c.own_retarget_deg {
+        println!("  for comparison, G_e on wbwam's own retarget of the human clip: {own:.2} deg (all 21 joints)");
     }
-    let dof: Vec<f32> = motion.dof_pos.iter().map(|&v| v as f32).collect();
-    let pred = ck.apply_named(&motion.joint_names, &dof)?;
-    let loaded = crate::load_any(human, rig, wbwam_motion::CANONICAL_FPS).with_context(|| format!("reading {}", human.display()))?;
-    // The canonical human starts after its dropped leading frames; robot row i is source frame i.
-    let skip = loaded.dropped_leading;
-    let n = loaded.motion.frames().min((pred.len() / POSE_DIM).saturating_sub(skip));
-    let truth = &loaded.motion.poses[..n * POSE_DIM];
-    let pred = &pred[skip * POSE_DIM..(skip + n) * POSE_DIM];
-    let lacking = wbwam_adapter::joints::lacking_joints(&ck.config.robot);
-    let names = wbwam_adapter::joints::pose_joint_names();
-    let per_joint: Vec<f64> = (0..names.len())
-        .map(|j| {
-            let (a, b): (Vec<f32>, Vec<f32>) =
-                (0..n).map(|t| (&pred[t * POSE_DIM + 3 * j..t * POSE_DIM + 3 * j + 3], &truth[t * POSE_DIM + 3 * j..t * POSE_DIM + 3 * j + 3])).fold((Vec::new(), Vec::new()), |(mut a, mut b), (x, y)| {
-                    a.extend_from_slice(x);
-                    b.extend_from_slice(y);
-                    (a, b)
-                });
-            wbwam_motion::mpjre_degrees(&a, &b)
-        })
-        .collect();
-    let expressed: Vec<f64> = names.iter().zip(&per_joint).filter(|(nm, _)| !lacking.iter().any(|l| l == *nm)).map(|(_, v)| *v).collect();
-    println!("{} (G_e) against {} ({} frames from source frame {skip}):", robot_motion.display(), human.display(), n);
-    println!("  MPJRE all 21 joints {:.2} deg; the {} the robot expresses {:.2} deg", wbwam_motion::mpjre_degrees(pred, truth), expressed.len(), expressed.iter().sum::<f64>() / expressed.len().max(1) as f64);
-    // The same human clip retargeted by wbwam itself, then G_e: separates the adapter's error from
-    // the difference between Unitree's retarget and ours.
-    if let Ok(spec) = RobotSpec::builtin(&ck.config.robot) {
-        let (ours, dropped) = crate::retarget_cmd::retarget_file(human, &spec, Default::default(), rig, false)?;
-        let dof: Vec<f32> = ours.states.iter().flat_map(|s| s.q.iter().map(|&q| q as f32)).collect();
-        let names: Vec<&str> = spec.model.joint_names();
-        let own = ck.apply_named(&names, &dof)?;
-        let m = (own.len() / POSE_DIM).min(loaded.motion.frames());
-        debug_assert_eq!(dropped, skip);
-        println!(
-            "  for comparison, G_e on wbwam's own retarget of the human clip: {:.2} deg (all 21 joints)",
-            wbwam_motion::mpjre_degrees(&own[..m * POSE_DIM], &loaded.motion.poses[..m * POSE_DIM])
-        );
-    }
-    for (nm, v) in names.iter().zip(&per_joint) {
-        println!("  {:<15} {:>6.2}{}", nm, v, if lacking.iter().any(|l| l == nm) { "  (robot lacks it)" } else { "" });
+    for (name, deg, lacking) in &c.per_joint {
+        println!("  {:<15} {:>6.2}{}", name, deg, if *lacking { "  (robot lacks it)" } else { "" });
     }
     Ok(())
 }

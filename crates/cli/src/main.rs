@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use wbwam_corpus::build::{build, build_with_adapters, ShardSpec};
@@ -11,20 +11,17 @@ use wbwam_corpus::config::{CorpusConfig, Filters, SourceConfig};
 use wbwam_corpus::report::StatsTable;
 use wbwam_corpus::store::{merge_corpora, Corpus};
 use wbwam_motion::bvh::Bvh;
-use wbwam_motion::canonicalize::{canonicalize_bvh, mapping_table, Canonicalizer};
 use wbwam_motion::rig::{detect, RigProfile};
-use wbwam_motion::rotation::Quat;
-use wbwam_motion::source::{BvhSource, MotionSource, SmplSource};
-use wbwam_viz::{canonical_track, render_filmstrip, save_png, FilmstripOptions, Track, View};
+use wbwam_motion::source::{load_motion, Loaded};
+use wbwam_viz::preview::{corpus_preview, motion_preview};
+use wbwam_viz::save_png;
 
 mod adapter_cmd;
-mod humanoid_adapter;
 mod retarget_cmd;
 #[cfg(feature = "sim")]
 mod sim_cmd;
 #[cfg(feature = "sim")]
 mod sim_demos;
-mod robot_preview;
 mod robot_cmd;
 mod stage1_cmd;
 mod text_cmd;
@@ -150,6 +147,7 @@ pub(crate) struct RigArgs {
 }
 
 impl RigArgs {
+    /// The profile the flags name, or `None` to detect it per file.
     fn profile(&self) -> Result<Option<RigProfile>> {
         match (&self.rig, &self.mapping) {
             (Some(r), _) => Ok(Some(RigProfile::by_name(r).with_context(|| format!("unknown rig `{r}`; `wbwam motion rigs` lists them"))?)),
@@ -341,20 +339,16 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
-fn progress_bar(what: &str) -> ProgressBar {
-    let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} files ({per_sec}, eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    bar.set_message(what.to_string());
+/// A progress bar over `len` items drawn with `template` (indicatif's template syntax).
+pub(crate) fn bar(len: u64, template: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));
     bar
 }
 
 fn build_corpus(cfg: &CorpusConfig, config_path: &Path, out: &Path, shard: Option<ShardSpec>) -> Result<()> {
-    let bar = progress_bar("canonicalizing");
-    let summary = build_with_adapters(cfg, config_path, out, shard, Some(&humanoid_adapter::load), &|done, total| {
+    let bar = bar(0, "canonicalizing [{bar:40}] {pos}/{len} files ({per_sec}, eta {eta})");
+    let summary = build_with_adapters(cfg, config_path, out, shard, Some(&wbwam_adapter::robot_motion::load_adapter), &|done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })
@@ -388,23 +382,18 @@ fn demo(out: &Path, clips: usize, seed: u64, steps: u64) -> Result<()> {
     let corpus_dir = out.join("corpus");
     build_corpus(&cfg, Path::new("<built-in synthetic>"), &corpus_dir, None)?;
     let png = out.join("preview.png");
-    write_corpus_preview(&Corpus::open(&corpus_dir)?, &png, "synthetic corpus (procedural, not capture), 30 fps")?;
+    save_png(&corpus_preview(&Corpus::open(&corpus_dir)?, "synthetic corpus (procedural, not capture), 30 fps")?, &png)?;
     println!("preview picture: {}", png.display());
     stage1_cmd::demo_stage1(&corpus_dir, out, "tiny", steps)
 }
 
-pub(crate) fn load_any(input: &Path, rig: &RigArgs, fps: f64) -> Result<wbwam_motion::source::Loaded> {
-    let name = input.to_string_lossy().to_ascii_lowercase();
-    let loaded = if name.ends_with(".npz") {
-        SmplSource::default().load(input, fps)?
-    } else {
-        BvhSource { profile: rig.profile()?, fps_override: None }.load(input, fps)?
-    };
-    Ok(loaded)
+/// Reads any human motion file (BVH of any rig, SMPL-family npz) into the 63-D at `fps`.
+pub(crate) fn load_any(input: &Path, rig: &RigArgs, fps: f64) -> Result<Loaded> {
+    load_motion(input, rig.profile()?, fps).with_context(|| format!("reading {}", input.display()))
 }
 
 fn convert(input: &Path, rig: &RigArgs, fps: f64, out: &Path) -> Result<()> {
-    let loaded = load_any(input, rig, fps).with_context(|| format!("converting {}", input.display()))?;
+    let loaded = load_any(input, rig, fps)?;
     wbwam_motion::npz::write_canonical_npz(out, &loaded.motion, &loaded.rig)?;
     println!(
         "{} -> {}: rig {}, {} frames at {} fps ({:.2} s)",
@@ -427,67 +416,13 @@ fn preview(input: &Path, rig: &RigArgs, out: &Path, columns: usize) -> Result<()
         Some(p) => p,
         None => detect(&bvh)?,
     };
-    let conv = Canonicalizer::new(&bvh, profile.clone())?;
-    let c = canonicalize_bvh(&bvh, profile, 30.0)?;
-    let start = c.dropped.len();
-    // Source skeleton at the canonical frames' times (the canonical motion starts after dropped frames).
-    let world = if conv.profile.up == wbwam_motion::Axis::Z {
-        Quat::from_axis_angle([-std::f64::consts::FRAC_PI_2, 0.0, 0.0])
-    } else {
-        Quat::IDENTITY
-    };
-    // Only the pelvis subtree is drawn: joints above it (a root at the world origin) would squash the figure.
-    let pelvis = conv.mapping()[0].unwrap_or(0);
-    let mut in_body = vec![false; bvh.joints.len()];
-    for (j, joint) in bvh.joints.iter().enumerate() {
-        in_body[j] = j == pelvis || joint.parent.is_some_and(|p| in_body[p]);
-    }
-    let step = bvh.fps() / c.motion.fps;
-    let frames: Vec<Vec<[f64; 3]>> = (0..c.motion.frames())
-        .map(|k| {
-            let t = ((start as f64 + k as f64 * step).round() as usize).min(bvh.frames().saturating_sub(1));
-            let pos = bvh.world(t).1.into_iter().map(|p| world.rotate(p));
-            pos.zip(&in_body).map(|(p, &keep)| if keep { p } else { [f64::NAN; 3] }).collect()
-        })
-        .collect();
-    let parents: Vec<i32> =
-        bvh.joints.iter().enumerate().map(|(j, b)| if j == pelvis { -1 } else { b.parent.map_or(-1, |p| p as i32) }).collect();
-    let mut source = Track::new(format!("source ({})", c.rig), parents, frames, [90, 90, 90]);
-    let mut mapped = vec![false; bvh.joints.len()];
-    for s in conv.mapping().iter().flatten() {
-        mapped[*s] = true;
-    }
-    source.highlight = mapped;
-    let canonical = canonical_track("canonical", &c.motion, [30, 90, 200]);
     let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let opts = FilmstripOptions {
-        columns,
-        view: View::Both,
-        caption: format!("{name}: source skeleton (mapped joints marked) above, canonical below; {} leading frames dropped", start),
-        ..FilmstripOptions::default()
-    };
-    save_png(&render_filmstrip(&[source, canonical], &opts)?, out)?;
-    println!("{} -> {} (rig {})", input.display(), out.display(), c.rig);
-    for (canon, src) in mapping_table(&conv, &bvh) {
+    let p = motion_preview(&bvh, profile, columns, &name).with_context(|| format!("previewing {}", input.display()))?;
+    save_png(&p.pixmap, out)?;
+    println!("{} -> {} (rig {})", input.display(), out.display(), p.rig);
+    for (canon, src) in p.mapping {
         println!("  {canon:<15} <- {src}");
     }
-    Ok(())
-}
-
-fn write_corpus_preview(c: &Corpus, png: &Path, caption: &str) -> Result<()> {
-    let mut tracks = Vec::new();
-    let n = c.sequences().len();
-    for i in (0..n).step_by((n / 4).max(1)).take(4) {
-        let e = &c.sequences()[i];
-        let r = c.record(i);
-        let title = format!("{} {}", e.id, e.texts.first().map(String::as_str).unwrap_or(""));
-        tracks.push(canonical_track(&title, &r.motion, [30, 90, 200]));
-    }
-    if tracks.is_empty() {
-        bail!("the corpus has no sequences to preview");
-    }
-    let opts = FilmstripOptions { view: View::Both, caption: caption.to_string(), ..FilmstripOptions::default() };
-    save_png(&render_filmstrip(&tracks, &opts)?, png)?;
     Ok(())
 }
 
@@ -508,7 +443,7 @@ fn inspect(dir: &Path, preview: Option<&Path>) -> Result<()> {
         println!("    {:<40} {:>6} frames  {:?}  {}", e.id, e.frames, e.split, e.texts.first().map(String::as_str).unwrap_or("-"));
     }
     if let Some(png) = preview {
-        write_corpus_preview(&c, png, &format!("{}", dir.display()))?;
+        save_png(&corpus_preview(&c, &format!("{}", dir.display()))?, png)?;
         println!("preview picture: {}", png.display());
     }
     Ok(())
@@ -549,12 +484,10 @@ fn bench_corpus(data: Option<PathBuf>, corpus: Option<PathBuf>, json: bool) -> R
         d.join("MANIFEST.tsv").is_file().then_some(d)
     });
     let files: Vec<PathBuf> = match &data {
+        // The shared config's sources, rooted at the data folder given.
         Some(d) => {
-            let text = std::fs::read_to_string("configs/shared-data.toml")
+            let cfg = CorpusConfig::from_file_with_root(Path::new("configs/shared-data.toml"), &std::fs::canonicalize(d).with_context(|| format!("data folder {}", d.display()))?)
                 .context("configs/shared-data.toml (run from the repo root)")?;
-            let abs = std::fs::canonicalize(d).with_context(|| format!("data folder {}", d.display()))?;
-            let text = text.replace("root = \"../../shared/data\"", &format!("root = {:?}", abs.to_string_lossy()));
-            let cfg = CorpusConfig::from_toml(&text, Path::new("configs/shared-data.toml"), Path::new("configs"))?;
             wbwam_corpus::build::list_files(&cfg)?.into_iter().map(|(_, f)| f).collect()
         }
         None => wbwam_motion::synthetic::write_dataset(&tmp.join("bvh"), 0, 8, 6.0, 120.0)?,
@@ -564,31 +497,19 @@ fn bench_corpus(data: Option<PathBuf>, corpus: Option<PathBuf>, json: bool) -> R
         Some(c) => c,
         None => {
             let bvh = wbwam_motion::synthetic::write_dataset(&tmp.join("synth"), 0, 16, 10.0, 30.0)?;
-            let cfg = CorpusConfig {
-                root: None,
-                filters: Filters::default(),
-                sources: vec![SourceConfig::synthetic(bvh.iter().map(|p| p.to_string_lossy().into_owned()).collect(), None)],
-            };
+            let sources = vec![SourceConfig::synthetic(bvh.iter().map(|p| p.to_string_lossy().into_owned()).collect(), None)];
             let dir = tmp.join("corpus");
-            build(&cfg, Path::new("<bench>"), &dir, None, &|_, _| {})?;
+            build(&CorpusConfig { root: None, filters: Filters::default(), sources }, Path::new("<bench>"), &dir, None, &|_, _| {})?;
             dir
         }
     };
     let sb = wbwam_corpus::bench::sampler(&Corpus::open(&corpus_dir)?, 256)?;
+    // Best effort: a leftover temp folder is harmless.
     let _ = std::fs::remove_dir_all(&tmp);
     if json {
         println!("{}", serde_json::to_string_pretty(&serde_json::json!({"canonicalization": cb, "sampler": sb}))?);
-        return Ok(());
+    } else {
+        print!("{}{}", cb.table(&data.map_or("synthetic".into(), |d| d.display().to_string())), sb.table());
     }
-    println!("canonicalization, one core, {} files, {} source frames ({}):", cb.files, cb.frames, data.map_or("synthetic".into(), |d| d.display().to_string()));
-    println!("  inflate + parse (floor):        {:>12.0} frames/s", cb.floor_fps);
-    println!("  end to end (+ canonicalize):    {:>12.0} frames/s   ({:.2}x the floor's time; target <= 1.5x)", cb.end_to_end_fps, cb.ratio);
-    println!("  parsed channel values -> 63-D, per rig:");
-    for (rig, n, fps) in &cb.per_rig {
-        println!("    {rig:<18} {n:>8} frames {fps:>12.0} frames/s");
-    }
-    println!("window sampler (48 frames = 16 history + 32 future), one core:");
-    println!("  views:        {:>12.0} windows/s", sb.views_per_s);
-    println!("  batch fill:   {:>12.2} GB/s (B = {})   memcpy of the same bytes: {:.2} GB/s", sb.fill_gb_s, sb.batch, sb.memcpy_gb_s);
     Ok(())
 }

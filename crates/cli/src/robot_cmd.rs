@@ -1,10 +1,9 @@
 //! `wbwam robot ...`: look at robot models.
 
-use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use wbwam_robot::{mjcf, BodyKind, RobotModel};
+use wbwam_robot::describe::{describe, load_named};
 
 /// The `wbwam robot` subcommands.
 #[derive(clap::Subcommand)]
@@ -12,104 +11,18 @@ pub enum RobotCmd {
     /// Print the joint table (order, axis, limits) and the body tree of a model.
     Show {
         /// An MJCF (.xml, .mjcf) or URDF (.urdf) file, or a built-in model: `g1` (the G1 29-DoF MJCF
-        /// GMR solves IK on) or `g1-hw` (Unitree's G1 29-DoF MJCF, hardware limits).
+        /// GMR solves IK on), `g1-hw` (Unitree's G1 29-DoF MJCF, hardware limits) or `g1-urdf`.
         model: PathBuf,
     },
 }
-
-/// Built-in models: name, the repository path they were embedded from, MJCF text.
-const BUILTINS: [(&str, &str, &str); 2] = [
-    (
-        "g1",
-        "assets/robots/unitree_g1/g1_mocap_29dof.gmr.xml",
-        include_str!("../../../assets/robots/unitree_g1/g1_mocap_29dof.gmr.xml"),
-    ),
-    (
-        "g1-hw",
-        "assets/robots/unitree_g1/g1_29dof_rev_1_0.xml",
-        include_str!("../../../assets/robots/unitree_g1/g1_29dof_rev_1_0.xml"),
-    ),
-];
 
 /// Runs a `wbwam robot` subcommand.
 pub fn run(cmd: RobotCmd) -> Result<()> {
     match cmd {
         RobotCmd::Show { model } => {
-            let (model, source) = load(&model)?;
-            print!("{}", show(&model, &source));
+            let (loaded, source) = load_named(&model).with_context(|| format!("loading robot model {}", model.display()))?;
+            print!("{}", describe(&loaded, &source));
             Ok(())
         }
-    }
-}
-
-/// Loads a model file or a built-in; returns it with a line saying where it came from.
-fn load(arg: &Path) -> Result<(RobotModel, String)> {
-    if let Some((name, path, text)) = BUILTINS.iter().find(|(n, _, _)| arg.as_os_str() == *n) {
-        let model =
-            mjcf::parse_str(text, Path::new(path)).with_context(|| format!("loading built-in model `{name}`"))?;
-        return Ok((model, format!("MJCF, built-in `{name}` = {path}")));
-    }
-    let model = RobotModel::load(arg).with_context(|| format!("loading robot model {}", arg.display()))?;
-    let ext = arg.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
-    let format = if ext == "urdf" { "URDF" } else { "MJCF" };
-    Ok((model, format!("{format}, {}", arg.display())))
-}
-
-/// The report: header, joint table, body tree, warnings.
-fn show(model: &RobotModel, source: &str) -> String {
-    let mut s = String::new();
-    let sites = model.bodies.iter().filter(|b| b.kind == BodyKind::Site).count();
-    let _ = writeln!(s, "model          {} ({source})", model.name);
-    let _ = writeln!(s, "dof            {}", model.dof());
-    let _ = writeln!(
-        s,
-        "floating base  {} (root body `{}`)",
-        if model.floating_base { "yes" } else { "no" },
-        model.bodies[0].name
-    );
-    let _ = writeln!(s, "bodies         {} links, {sites} sites", model.bodies.len() - sites);
-
-    let name_w = model.joints.iter().map(|j| j.name.len()).max().unwrap_or(4).max(5);
-    let _ = writeln!(s, "\njoints (angles in rad)");
-    let _ = writeln!(s, "  {:>3}  {:<name_w$}  {:<22}  {:<20}  body", "#", "joint", "axis", "range");
-    for (i, j) in model.joints.iter().enumerate() {
-        let axis = j.axis.iter().map(|&v| num(v)).collect::<Vec<_>>().join(" ");
-        let range = match j.range {
-            Some([lo, hi]) => format!("{lo:.4} .. {hi:.4}"),
-            None => "unlimited".into(),
-        };
-        let _ = writeln!(s, "  {i:>3}  {:<name_w$}  {axis:<22}  {range:<20}  {}", j.name, model.bodies[j.body].name);
-    }
-
-    let _ = writeln!(s, "\nbody tree");
-    let mut depth = vec![0usize; model.bodies.len()];
-    for (i, b) in model.bodies.iter().enumerate() {
-        depth[i] = b.parent.map_or(0, |p| depth[p] + 1);
-        let mark = match (b.kind, b.joint, b.parent) {
-            (BodyKind::Site, _, _) => "  [site]".to_string(),
-            (_, Some(j), _) => format!("  <- {} (#{j})", model.joints[j].name),
-            (_, None, None) if model.floating_base => "  [floating base]".to_string(),
-            (_, None, _) => "  [fixed]".to_string(),
-        };
-        let _ = writeln!(s, "  {}{}{mark}", "  ".repeat(depth[i]), b.name);
-    }
-
-    if !model.warnings.is_empty() {
-        let _ = writeln!(s, "\nloader warnings");
-        for w in &model.warnings {
-            let _ = writeln!(s, "  {w}");
-        }
-    }
-    s
-}
-
-/// A number for the axis column: integers plainly (no `-0`), others to 4 decimals.
-fn num(v: f64) -> String {
-    if v == 0.0 {
-        "0".into()
-    } else if v == v.round() {
-        format!("{v:.0}")
-    } else {
-        format!("{v:.4}")
     }
 }

@@ -3,10 +3,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use wbwam_sim::env::{Env, ObsMode, IMAGE_SIZE};
-use wbwam_sim::eval::{evaluate_task, expert_pictures, file_safe, summarize, Agent, ExpertAgent, PolicyAgent, ReplayAgent, StaticAgent, TaskSummary, CHUNK_ROWS};
-use wbwam_sim::expert::Expert;
+use wbwam_sim::eval::{agent_from_spec, evaluate_task, expert_pictures, file_safe, summarize, summary_table, TaskSummary, CHUNK_ROWS};
 use wbwam_sim::task::{InitState, Layout, TaskKind, EVAL_STATES};
 use wbwam_viz::grid::{image_grid, Tile};
 
@@ -135,7 +133,7 @@ pub fn run(cmd: SimCmd) -> Result<()> {
             for t in tasks {
                 summaries.push(eval_task(t, rollouts, &policy, replan_every, &out, !no_video)?);
             }
-            print_table(&summaries);
+            print!("{}", summary_table(&summaries));
             let path = out.join(format!("eval-{}.json", file_safe(&summaries[0].policy)));
             write_file(&path, &serde_json::to_vec_pretty(&summaries)?)?;
             println!("wrote {}", path.display());
@@ -148,7 +146,7 @@ fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    wbwam_motion::npz::write_atomically(path, |f| std::io::Write::write_all(f, bytes)).with_context(|| format!("cannot write {}", path.display()))
+    Ok(wbwam_atomic::write(path, bytes)?)
 }
 
 fn view(task: TaskKind, seed: u64, out: &Path) -> Result<()> {
@@ -171,34 +169,10 @@ fn view(task: TaskKind, seed: u64, out: &Path) -> Result<()> {
     Ok(())
 }
 
-fn make_agent(task: TaskKind, policy: &str) -> Result<(Box<dyn Agent>, String)> {
-    if policy == "expert" {
-        let model = wbwam_robot::builtin::model_by_name("g1-hw").expect("g1-hw is built in")?;
-        return Ok((Box::new(ExpertAgent(Expert::new(model))), "expert".into()));
-    }
-    if policy == "static" {
-        return Ok((Box::new(StaticAgent), "static".into()));
-    }
-    if let Some(dir) = policy.strip_prefix("replay:") {
-        let dir = dir.replace("{task}", task.name());
-        let episodes = wbwam_sim::demos::read_actions(Path::new(&dir), task)?;
-        if episodes.is_empty() {
-            bail!("{dir} holds no demonstrations to replay");
-        }
-        return Ok((Box::new(ReplayAgent::new(episodes)), "replay".into()));
-    }
-    if policy.starts_with("ws://") {
-        let client = wbwam_policy::WebsocketPolicy::connect(policy, wbwam_policy::ConnectOptions::default())?;
-        return Ok((Box::new(PolicyAgent::new(client)), policy.to_string()));
-    }
-    bail!("unknown --policy {policy:?}: use expert, static, replay:DATASET_DIR or ws://HOST:PORT")
-}
-
 fn eval_task(task: TaskKind, rollouts: usize, policy: &str, replan_every: usize, out: &Path, video: bool) -> Result<TaskSummary> {
-    let (mut agent, name) = make_agent(task, policy)?;
+    let (mut agent, name) = agent_from_spec(task, policy)?;
     let mut env = Env::new(task, if video { ObsMode::Rgb } else { ObsMode::State })?;
-    let bar = ProgressBar::new(rollouts as u64);
-    bar.set_style(ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} rollouts {elapsed}").expect("static template").progress_chars("=> "));
+    let bar = crate::bar(rollouts as u64, "{prefix} [{bar:30}] {pos}/{len} rollouts {elapsed}");
     bar.set_prefix(format!("{} / {name}", task.name()));
     let dir = out.join(task.name());
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -207,33 +181,4 @@ fn eval_task(task: TaskKind, rollouts: usize, policy: &str, replan_every: usize,
     bar.finish_and_clear();
     write_file(&dir.join(format!("rollouts-{}.json", file_safe(&name))), &serde_json::to_vec_pretty(&results)?)?;
     Ok(summarize(task, &name, &results))
-}
-
-fn split(score: Option<f64>) -> String {
-    score.map_or("-".into(), |s| format!("{s:.1}"))
-}
-
-fn print_table(rows: &[TaskSummary]) {
-    println!("| task | policy | rollouts | score % | 95 % CI | seen / unseen % | milestones reached | support force mean / peak (% weight) | slip (cm/s) | falls | real-time factor |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
-    for s in rows {
-        let m: Vec<String> = s.milestone_rates.iter().map(|(n, r)| format!("{n} {:.0}%", 100.0 * r)).collect();
-        println!(
-            "| {} | {} | {} | {:.1} | {:.1}-{:.1} | {} / {} | {} | {:.1} / {:.1} | {:.2} | {} | {:.1} |",
-            s.task,
-            s.policy,
-            s.rollouts,
-            s.score,
-            s.ci95[0],
-            s.ci95[1],
-            split(s.score_by_split[0]),
-            split(s.score_by_split[1]),
-            m.join(", "),
-            s.support_force_pct[0],
-            s.support_force_pct[1],
-            s.slip_cm_per_s,
-            s.falls,
-            s.real_time_factor
-        );
-    }
 }

@@ -4,7 +4,6 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use wbwam_sim::demos::generate;
 use wbwam_sim::task::TaskKind;
 
@@ -34,8 +33,7 @@ pub fn run(args: &DemosArgs) -> Result<()> {
         bail!("--episodes must be at least 1");
     }
     let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let bar = ProgressBar::new(args.episodes as u64);
-    bar.set_style(ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} demos {elapsed} (eta {eta})").expect("static template").progress_chars("=> "));
+    let bar = crate::bar(args.episodes as u64, "{prefix} [{bar:30}] {pos}/{len} demos {elapsed} (eta {eta})");
     bar.set_prefix(task.name());
     let r = generate(task, args.episodes, &args.out, jobs, args.overwrite, &|n| bar.set_position(n as u64))?;
     bar.finish_and_clear();

@@ -4,11 +4,12 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use wbwam_corpus::store::Corpus;
 use wbwam_stage1::batch::TextTable;
 use wbwam_stage1::checkpoint;
 use wbwam_stage1::config::Stage1Config;
+use wbwam_stage1::curve::write_learning_curve;
 use wbwam_stage1::eval::{evaluate, EvalOptions, EvalReport};
 use wbwam_stage1::study::{scaling_study, study_table};
 use wbwam_stage1::train::{pretrain, Event, TrainSummary};
@@ -77,12 +78,7 @@ pub enum StudyCmd {
 }
 
 fn step_bar(total: u64, label: &str) -> ProgressBar {
-    let bar = ProgressBar::new(total);
-    bar.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} steps {msg} (eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
+    let bar = crate::bar(total, "{prefix} [{bar:30}] {pos}/{len} steps {msg} (eta {eta})");
     bar.set_prefix(label.to_string());
     bar
 }
@@ -100,40 +96,6 @@ pub fn run_pretrain(config: &Stage1Config, resume: bool, label: &str) -> Result<
     write_learning_curve(&config.train.out.join("metrics.jsonl"), &png)?;
     println!("{label}: learning curve {}", png.display());
     Ok(summary)
-}
-
-/// Plots `metrics.jsonl`: training loss (mean per 1 % of the steps) with the held-out loss, and the
-/// periodic held-out MPJRE at H32 of the model beside Static.
-fn write_learning_curve(metrics: &Path, png: &Path) -> Result<()> {
-    use wbwam_viz::curves::{render_curves, Panel, Series};
-    let text = std::fs::read_to_string(metrics).with_context(|| format!("reading {}", metrics.display()))?;
-    let rows: Vec<serde_json::Value> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
-    let get = |r: &serde_json::Value, k: &str| r[k].as_f64();
-    let train: Vec<(f64, f64)> = rows.iter().filter_map(|r| Some((get(r, "step")?, get(r, "loss")?))).collect();
-    let bucket = (train.len() / 100).max(1);
-    let smoothed: Vec<(f64, f64)> = train.chunks(bucket).map(|c| (c[c.len() - 1].0, c.iter().map(|p| p.1).sum::<f64>() / c.len() as f64)).collect();
-    let series = |k: &str| -> Vec<(f64, f64)> { rows.iter().filter_map(|r| Some((get(r, "step")?, get(r, k)?))).collect() };
-    let panels = [
-        Panel {
-            title: "flow-matching loss".into(),
-            x_label: "step".into(),
-            series: vec![
-                Series { name: "train".into(), rgb: [31, 119, 180], points: smoothed },
-                Series { name: "held-out".into(), rgb: [214, 39, 40], points: series("heldout_loss") },
-            ],
-        },
-        Panel {
-            title: "held-out MPJRE H32 (deg)".into(),
-            x_label: "step".into(),
-            series: vec![
-                Series { name: "model, 4 steps".into(), rgb: [31, 119, 180], points: series("mpjre_h32/Motion Expert (4 steps)") },
-                Series { name: "Static".into(), rgb: [120, 120, 120], points: series("mpjre_h32/Static") },
-            ],
-        },
-    ];
-    let pm = render_curves(&panels)?;
-    wbwam_viz::save_png(&pm, png)?;
-    Ok(())
 }
 
 fn on_event(bar: &ProgressBar, e: Event<'_>) {
@@ -164,14 +126,13 @@ pub fn run_eval(ck_dir: &Path, corpus: Option<&Path>, opts: &EvalOptions, json: 
     let corpus = Corpus::open(&corpus_dir).with_context(|| format!("opening corpus {}", corpus_dir.display()))?;
     let text = TextTable::open(&corpus, &ck.state.encoder)?;
     let windows = wbwam_stage1::eval::heldout_windows(&corpus, opts.stride, opts.max_windows).len();
-    let bar = ProgressBar::new((windows * opts.steps.len() * opts.noise_scales.len()) as u64);
-    bar.set_style(ProgressStyle::with_template("sampling [{bar:30}] {pos}/{len} windows (eta {eta})").unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));
+    let bar = crate::bar((windows * opts.steps.len() * opts.noise_scales.len()) as u64, "sampling [{bar:30}] {pos}/{len} windows (eta {eta})");
     let report = evaluate(&ck.model, &ck.store, &corpus, &text, &ck.normalizer, opts, &mut |n| bar.inc(n as u64));
     bar.finish_and_clear();
     println!("checkpoint {} (step {}), corpus {}", ck_dir.display(), ck.state.step, corpus_dir.display());
     print!("{}", report.table());
     if let Some(p) = json {
-        wbwam_engine::params::write_atomic(p, serde_json::to_string_pretty(&report)?.as_bytes())?;
+        wbwam_atomic::write(p, serde_json::to_string_pretty(&report)?.as_bytes())?;
         println!("wrote {}", p.display());
     }
     Ok(report)
@@ -219,7 +180,7 @@ pub fn study_cmd(cmd: &StudyCmd) -> Result<()> {
             bar.finish_and_clear();
             print!("{}", study_table(&rows));
             if let Some(p) = json {
-                wbwam_engine::params::write_atomic(p, serde_json::to_string_pretty(&rows)?.as_bytes())?;
+                wbwam_atomic::write(p, serde_json::to_string_pretty(&rows)?.as_bytes())?;
             }
             Ok(())
         }

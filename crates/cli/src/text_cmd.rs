@@ -4,7 +4,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use wbwam_text::{cosine, default_cache_root, embed_corpus, fetch_minilm, BertEncoder, TextEncoder};
 
 /// The `wbwam text` subcommands.
@@ -74,11 +73,7 @@ fn load_encoder(model: Option<&Path>) -> Result<BertEncoder> {
 /// `wbwam text embed`: encode with a progress bar, then print what was written.
 fn embed(corpus: &Path, model: Option<&Path>) -> Result<()> {
     let enc = load_encoder(model)?;
-    let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template("embedding texts [{bar:40}] {pos}/{len} ({per_sec}, eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = crate::bar(0, "embedding texts [{bar:40}] {pos}/{len} ({per_sec}, eta {eta})");
     let summary = embed_corpus(corpus, &enc, &mut |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);

@@ -29,6 +29,20 @@ pub struct CanonicalizationBench {
     pub per_rig: Vec<(String, usize, f64)>,
 }
 
+impl CanonicalizationBench {
+    /// The figures as a text table; `data` names the files' origin.
+    pub fn table(&self, data: &str) -> String {
+        let mut s = format!("canonicalization, one core, {} files, {} source frames ({data}):\n", self.files, self.frames);
+        s += &format!("  inflate + parse (floor):        {:>12.0} frames/s\n", self.floor_fps);
+        s += &format!("  end to end (+ canonicalize):    {:>12.0} frames/s   ({:.2}x the floor's time; target <= 1.5x)\n", self.end_to_end_fps, self.ratio);
+        s += "  parsed channel values -> 63-D, per rig:\n";
+        for (rig, n, fps) in &self.per_rig {
+            s += &format!("    {rig:<18} {n:>8} frames {fps:>12.0} frames/s\n");
+        }
+        s
+    }
+}
+
 /// Measure canonicalization on `files` (each read once to warm the page cache first).
 pub fn canonicalization(files: &[PathBuf]) -> CanonicalizationBench {
     for f in files {
@@ -91,6 +105,16 @@ pub struct SamplerBench {
     pub fill_gb_s: f64,
     /// memcpy of the same bytes, GB/s.
     pub memcpy_gb_s: f64,
+}
+
+impl SamplerBench {
+    /// The figures as a text table.
+    pub fn table(&self) -> String {
+        format!(
+            "window sampler (48 frames = 16 history + 32 future), one core:\n  views:        {:>12.0} windows/s\n  batch fill:   {:>12.2} GB/s (B = {})   memcpy of the same bytes: {:.2} GB/s\n",
+            self.views_per_s, self.fill_gb_s, self.batch, self.memcpy_gb_s
+        )
+    }
 }
 
 /// Measure the sampler on the training split of `corpus`.

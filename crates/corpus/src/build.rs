@@ -34,8 +34,8 @@ pub enum BuildError {
     #[error("source `{source_name}`: {message}")]
     Rig { source_name: String, message: String },
     /// A humanoid source cannot be set up: unknown robot, no adapter loader, a bad checkpoint.
-    #[error("source `{source_name}`: {message}")]
-    Humanoid { source_name: String, message: String },
+    #[error("source `{source_name}`: {source}")]
+    Humanoid { source_name: String, source: crate::humanoid::HumanoidSourceError },
     /// A text table could not be read.
     #[error("{path}: {message}")]
     Text { path: PathBuf, message: String },
@@ -252,7 +252,7 @@ fn make_source(s: &SourceConfig, adapters: Option<AdapterLoader<'_>>) -> Result<
         Format::Smpl => Box::new(SmplSource { options: SmplOptions { fps: s.fps, up: None } }),
         Format::Humanoid => {
             let source = HumanoidSource::new(s, adapters)
-                .map_err(|message| BuildError::Humanoid { source_name: s.name.clone(), message })?;
+                .map_err(|source| BuildError::Humanoid { source_name: s.name.clone(), source })?;
             return Ok(Loader::Humanoid(source));
         }
     }))

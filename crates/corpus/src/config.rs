@@ -263,8 +263,24 @@ pub struct CorpusConfig {
 impl CorpusConfig {
     /// Parse TOML; relative paths resolve against `base` (or the config's `root`, itself relative to `base`).
     pub fn from_toml(text: &str, origin: &Path, base: &Path) -> Result<CorpusConfig, ConfigError> {
-        let mut c: CorpusConfig =
+        let c: CorpusConfig =
             toml::from_str(text).map_err(|e| ConfigError::Parse { path: origin.to_owned(), message: e.to_string() })?;
+        c.resolve(origin, base)
+    }
+
+    /// Reads a config file with its data `root` replaced (a benchmark pointing a shared config at
+    /// another copy of the data); relative `root` resolves against the current folder.
+    pub fn from_file_with_root(path: &Path, root: &Path) -> Result<CorpusConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.to_owned(), source })?;
+        let mut c: CorpusConfig =
+            toml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.to_owned(), message: e.to_string() })?;
+        c.root = Some(root.to_owned());
+        c.resolve(path, path.parent().unwrap_or(Path::new(".")))
+    }
+
+    /// Checks every source and resolves its paths against `root` (itself relative to `base`).
+    fn resolve(mut self, origin: &Path, base: &Path) -> Result<CorpusConfig, ConfigError> {
+        let c = &mut self;
         let root = match &c.root {
             Some(r) => base.join(r),
             None => base.to_owned(),
@@ -297,7 +313,7 @@ impl CorpusConfig {
             s.capture = Some(s.capture_rule());
         }
         c.root = Some(root);
-        Ok(c)
+        Ok(self)
     }
 
     /// Read a config file.

@@ -31,11 +31,56 @@ pub trait JointStateAdapter: Send + Sync {
     fn joint_names(&self) -> &[String];
     /// `(frames, d_e)` joint angles (radians, [`Self::joint_names`] order, row-major) to
     /// `(frames, 63)` local axis-angle poses (radians), or why the sequence cannot be mapped.
-    fn apply(&self, dof: &[f32], frames: usize) -> Result<Vec<f32>, String>;
+    fn apply(&self, dof: &[f32], frames: usize) -> Result<Vec<f32>, AdapterFailure>;
 }
 
-/// Resolves a source's `adapter` path to an adapter (the CLI passes one that loads checkpoints).
-pub type AdapterLoader<'a> = &'a (dyn Fn(&Path) -> Result<Arc<dyn JointStateAdapter>, String> + Sync);
+/// An adapter's own error (the adapter crate's, which this crate cannot name: it depends on this one).
+pub type AdapterFailure = Box<dyn std::error::Error + Send + Sync>;
+
+/// Resolves a source's `adapter` path to an adapter (`wbwam_adapter::robot_motion::load_adapter`
+/// loads checkpoints).
+pub type AdapterLoader<'a> = &'a (dyn Fn(&Path) -> Result<Arc<dyn JointStateAdapter>, AdapterFailure> + Sync);
+
+/// Why a humanoid source cannot be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum HumanoidSourceError {
+    /// A field a humanoid source needs is absent.
+    #[error("a humanoid source needs format = \"humanoid\", robot, layout and adapter")]
+    Incomplete,
+    /// The build was given no adapter loader.
+    #[error(
+        "adapter `{adapter}`: this build was given no adapter loader, so humanoid sources cannot be built \
+         (build with the `wbwam` CLI, which loads adapter checkpoints)"
+    )]
+    NoLoader {
+        /// The source's adapter path.
+        adapter: PathBuf,
+    },
+    /// The robot is not built in.
+    #[error(transparent)]
+    Robot(#[from] wbwam_robot::builtin::BuiltinError),
+    /// The loader refused the adapter.
+    #[error("adapter `{adapter}`: {source}")]
+    Adapter {
+        /// The source's adapter path.
+        adapter: PathBuf,
+        /// The loader's error.
+        source: AdapterFailure,
+    },
+    /// The adapter reads joints the robot does not have.
+    #[error("adapter `{adapter}` reads joints robot `{robot}` does not have: {}", joints.join(", "))]
+    ForeignJoints {
+        /// The source's adapter path.
+        adapter: PathBuf,
+        /// The robot.
+        robot: String,
+        /// The joints it lacks.
+        joints: Vec<String>,
+    },
+    /// A CSV layout without a frame rate.
+    #[error("layout = \"unitree-csv\" needs fps (the CSV does not store its frame rate)")]
+    CsvWithoutFps,
+}
 
 /// How a humanoid source reads its files.
 enum Reader {
@@ -62,32 +107,21 @@ impl HumanoidSource {
     /// Sets up humanoid source `s`: its built-in robot and its adapter through `loader`. Fails, with
     /// the message of the config error, on missing humanoid fields, an unknown robot, no loader, a
     /// checkpoint the loader refuses, or an adapter that reads joints the robot does not have.
-    pub fn new(s: &SourceConfig, loader: Option<AdapterLoader<'_>>) -> Result<HumanoidSource, String> {
+    pub fn new(s: &SourceConfig, loader: Option<AdapterLoader<'_>>) -> Result<HumanoidSource, HumanoidSourceError> {
         let (Format::Humanoid, Some(robot), Some(layout), Some(adapter_path)) = (s.format, &s.robot, s.layout, &s.adapter) else {
-            return Err("a humanoid source needs format = \"humanoid\", robot, layout and adapter".into());
+            return Err(HumanoidSourceError::Incomplete);
         };
-        let loader = loader.ok_or_else(|| {
-            format!(
-                "adapter `{}`: this build was given no adapter loader, so humanoid sources cannot be built \
-                 (build with the `wbwam` CLI, which loads adapter checkpoints)",
-                adapter_path.display()
-            )
-        })?;
-        let spec = RobotSpec::builtin(robot).map_err(|e| e.to_string())?;
-        let adapter = loader(adapter_path).map_err(|e| format!("adapter `{}`: {e}", adapter_path.display()))?;
+        let loader = loader.ok_or_else(|| HumanoidSourceError::NoLoader { adapter: adapter_path.clone() })?;
+        let spec = RobotSpec::builtin(robot)?;
+        let adapter = loader(adapter_path).map_err(|source| HumanoidSourceError::Adapter { adapter: adapter_path.clone(), source })?;
         let model_joints: Vec<String> = spec.model.joint_names().into_iter().map(String::from).collect();
-        let foreign: Vec<&str> =
-            adapter.joint_names().iter().filter(|j| !model_joints.contains(j)).map(String::as_str).collect();
+        let foreign: Vec<String> = adapter.joint_names().iter().filter(|j| !model_joints.contains(j)).cloned().collect();
         if !foreign.is_empty() {
-            return Err(format!(
-                "adapter `{}` reads joints robot `{robot}` does not have: {}",
-                adapter_path.display(),
-                foreign.join(", ")
-            ));
+            return Err(HumanoidSourceError::ForeignJoints { adapter: adapter_path.clone(), robot: robot.clone(), joints: foreign });
         }
         let reader = match layout {
             JointLayout::UnitreeCsv => {
-                let fps = s.fps.ok_or("layout = \"unitree-csv\" needs fps (the CSV does not store its frame rate)")?;
+                let fps = s.fps.ok_or(HumanoidSourceError::CsvWithoutFps)?;
                 Reader::UnitreeCsv { joints: model_joints, fps }
             }
             JointLayout::Npz => Reader::Npz { fps: s.fps },
@@ -121,7 +155,7 @@ impl HumanoidSource {
         let frames = motion.frames();
         // The adapter works in f32, as it was trained.
         let dof: Vec<f32> = motion.dof_pos.iter().map(|&v| v as f32).collect();
-        let poses = self.adapter.apply(&dof, frames).map_err(|error| Rejection::Adapter { error })?;
+        let poses = self.adapter.apply(&dof, frames).map_err(|e| Rejection::Adapter { error: e.to_string() })?;
         if poses.len() != frames * POSE_DIM {
             let error = format!("{} pose values for {frames} frames, expected {}", poses.len(), frames * POSE_DIM);
             return Err(Rejection::Adapter { error });

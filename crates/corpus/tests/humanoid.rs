@@ -10,7 +10,7 @@ use std::sync::Arc;
 
 use wbwam_corpus::build::{build, build_with_adapters, BuildError};
 use wbwam_corpus::config::{ConfigError, CorpusConfig, Format};
-use wbwam_corpus::humanoid::JointStateAdapter;
+use wbwam_corpus::humanoid::{AdapterFailure, JointStateAdapter};
 use wbwam_corpus::report::StatsTable;
 use wbwam_corpus::store::Corpus;
 use wbwam_motion::motion::aa_quat;
@@ -36,7 +36,7 @@ impl JointStateAdapter for FakeAdapter {
         &self.joints
     }
 
-    fn apply(&self, dof: &[f32], frames: usize) -> Result<Vec<f32>, String> {
+    fn apply(&self, dof: &[f32], frames: usize) -> Result<Vec<f32>, AdapterFailure> {
         let d = self.joints.len();
         assert_eq!(dof.len(), frames * d, "the corpus passes whole frames of the adapter's joints");
         let mut out = vec![0.0f32; frames * 63];
@@ -166,10 +166,10 @@ fn humanoid_sources_build_at_30fps_with_root_metadata_and_report_rejections() {
     let cfg = CorpusConfig::from_file(&cfg_path).unwrap();
     let expected_adapter = tmp.path().join("configs").join("../runs/fake");
     let loads = std::sync::atomic::AtomicUsize::new(0);
-    let loader = |p: &Path| -> Result<Arc<dyn JointStateAdapter>, String> {
+    let loader = |p: &Path| -> Result<Arc<dyn JointStateAdapter>, AdapterFailure> {
         loads.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         if p != expected_adapter {
-            return Err(format!("adapter path {} is not relative to the config file", p.display()));
+            return Err(format!("adapter path {} is not relative to the config file", p.display()).into());
         }
         Ok(Arc::new(FakeAdapter::g1_reversed()))
     };
@@ -259,17 +259,18 @@ fn humanoid_config_errors() {
 
     // No loader: a config error naming the source, before any file is read.
     match build(&cfg, &cfg_path, &tmp.path().join("out"), None, &|_, _| {}) {
-        Err(BuildError::Humanoid { source_name, message }) => {
+        Err(BuildError::Humanoid { source_name, source }) => {
             assert_eq!(source_name, "g1-30");
+            let message = source.to_string();
             assert!(message.contains("no adapter loader"), "{message}");
         }
         other => panic!("expected a humanoid config error, got {:?}", other.map(|s| s.sequences)),
     }
     // A loader that fails, and an adapter reading joints the robot lacks.
-    let failing = |_: &Path| -> Result<Arc<dyn JointStateAdapter>, String> { Err("no checkpoint here".into()) };
+    let failing = |_: &Path| -> Result<Arc<dyn JointStateAdapter>, AdapterFailure> { Err("no checkpoint here".into()) };
     let err = build_with_adapters(&cfg, &cfg_path, &tmp.path().join("out"), None, Some(&failing), &|_, _| {}).unwrap_err();
     assert!(err.to_string().contains("no checkpoint here"), "{err}");
-    let foreign = |_: &Path| -> Result<Arc<dyn JointStateAdapter>, String> {
+    let foreign = |_: &Path| -> Result<Arc<dyn JointStateAdapter>, AdapterFailure> {
         Ok(Arc::new(FakeAdapter { joints: vec!["left_knee_joint".into(), "tail_joint".into()] }))
     };
     let err = build_with_adapters(&cfg, &cfg_path, &tmp.path().join("out"), None, Some(&foreign), &|_, _| {}).unwrap_err();
@@ -308,7 +309,7 @@ fn shared_humanoid_sources() {
     cfg.sources.retain(|s| s.format == Format::Humanoid);
     let names: Vec<&str> = cfg.sources.iter().map(|s| s.name.as_str()).collect();
     assert_eq!(names, ["g1-lafan1", "g1-moves", "g1-lerobot"]);
-    let loader = |p: &Path| -> Result<Arc<dyn JointStateAdapter>, String> {
+    let loader = |p: &Path| -> Result<Arc<dyn JointStateAdapter>, AdapterFailure> {
         assert!(p.ends_with("configs/../runs/adapter-g1"), "{}", p.display());
         Ok(Arc::new(FakeAdapter::g1_reversed()))
     };

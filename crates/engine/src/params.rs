@@ -34,6 +34,9 @@ pub enum ParamError {
         /// Cause.
         source: std::io::Error,
     },
+    /// The file could not be written atomically.
+    #[error(transparent)]
+    Write(#[from] wbwam_atomic::AtomicError),
     /// The file is not valid safetensors.
     #[error("{path}: not a safetensors file: {message}")]
     Format {
@@ -202,7 +205,7 @@ impl ParamStore {
 
     /// Writes the parameters to `path` atomically (temporary name, then rename).
     pub fn save(&self, path: &Path, metadata: Option<HashMap<String, String>>) -> Result<(), ParamError> {
-        write_atomic(path, &self.to_safetensors(metadata))
+        Ok(wbwam_atomic::write(path, &self.to_safetensors(metadata))?)
     }
 
     /// Reads the parameters from a safetensors file.
@@ -266,14 +269,6 @@ pub fn read_f32_into(bytes: &[u8], out: &mut [f32]) {
     for (o, c) in out.iter_mut().zip(bytes.chunks_exact(4)) {
         *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
     }
-}
-
-/// Writes `bytes` to `path` through a temporary file in the same folder, then renames it.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ParamError> {
-    let io = |source| ParamError::Io { path: path.to_path_buf(), source };
-    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
 }
 
 #[cfg(test)]

@@ -235,7 +235,7 @@ impl Canonicalizer {
             None => (infer_units(bvh, &map, &p0), UnitsSource::Inferred),
         };
         let world = match profile.up {
-            Axis::Z => Quat::from_axis_angle([-std::f64::consts::FRAC_PI_2, 0.0, 0.0]),
+            Axis::Z => crate::skeleton::Z_UP_TO_Y_UP,
             _ => Quat::IDENTITY,
         };
         Ok(Canonicalizer { profile, units_to_m, units_source, map, rest_inv, world, chain, root_chain })

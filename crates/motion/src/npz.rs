@@ -21,10 +21,9 @@
 //! Members are stored uncompressed, as `np.savez` does: float poses barely deflate and stored
 //! members are read without a decompression pass.
 
-use std::fs::{self, File, OpenOptions};
+use std::fs::File;
 use std::io::{self, BufReader, BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use npyz::npz::{NpzArchive, NpzWriter};
 use npyz::{DType, Deserialize, NpyFile, Serialize, TypeChar, WriterBuilder};
@@ -35,6 +34,9 @@ use crate::skeleton::{self, NUM_SKELETON_JOINTS, POSE_DIM};
 /// Errors of npz reading and writing; every variant names the file, and the array where one is involved.
 #[derive(Debug, thiserror::Error)]
 pub enum NpzError {
+    /// The file could not be written atomically.
+    #[error(transparent)]
+    Write(#[from] wbwam_atomic::AtomicError),
     /// Opening, creating, writing or renaming the file failed.
     #[error("{}: {source}", .path.display())]
     Io {
@@ -298,49 +300,12 @@ fn to_c_order<T: Clone>(stored: &[T], shape: &[usize], strides: &[u64]) -> Vec<T
 }
 
 /// Write `motion` as a canonical npz at `path` (layout in the module doc), replacing any file there,
-/// atomically (see [`write_atomically`]): readers never see a half-written file and a crash leaves
+/// atomically ([`wbwam_atomic::write_with`]): readers never see a half-written file and a crash leaves
 /// the old one.
 pub fn write_canonical_npz(path: impl AsRef<Path>, motion: &CanonicalMotion, source_rig: &str) -> Result<(), NpzError> {
     let path = path.as_ref();
     check_motion_lengths(path, motion)?;
-    write_atomically(path, |file| write_canonical_members(file, motion, source_rig))
-        .map_err(|source| NpzError::Io { path: path.to_path_buf(), source })
-}
-
-/// Writes a file atomically: `write` fills a fresh temp file next to `path` (same directory, so the
-/// rename never crosses file systems), which is then synced and renamed over `path`. On any failure
-/// the temp file is removed and `path` is left as it was. Returns the I/O error of whichever step
-/// failed; callers attach the path in their own error type.
-pub fn write_atomically(path: &Path, write: impl FnOnce(&mut File) -> io::Result<()>) -> io::Result<()> {
-    let file_name =
-        path.file_name().ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "path has no file name"))?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    // Unique per process and call, so concurrent writers of the same target never share a temp file.
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let tmp = dir.join(format!(
-        ".{}.{}.{}.tmp",
-        file_name.to_string_lossy(),
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let result = OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(&tmp)
-        .and_then(|mut file| {
-            write(&mut file)?;
-            // Data on disk before the rename makes the new name visible.
-            file.sync_all()
-        })
-        .and_then(|()| fs::rename(&tmp, path));
-    if result.is_err() {
-        // Best effort: the temp file may not exist if creating it was what failed.
-        let _ = fs::remove_file(&tmp);
-    }
-    result
+    Ok(wbwam_atomic::write_with(path, |file| write_canonical_members(file, motion, source_rig))?)
 }
 
 /// The frame counts of the three per-frame arrays must agree before anything is written.
@@ -447,6 +412,7 @@ pub fn read_canonical_npz(path: impl AsRef<Path>) -> Result<(CanonicalMotion, St
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::fs;
     use std::io::Read;
 
     fn sample(t: usize) -> CanonicalMotion {

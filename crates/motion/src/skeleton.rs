@@ -14,7 +14,14 @@
 //! a quarter of the shoulder width out; the SMPL "foot" joint is the ball of the foot, 3/4 of the foot
 //! length ahead of the ankle at ground level.
 
-use crate::rotation::Vec3;
+use std::f64::consts::FRAC_1_SQRT_2;
+
+use crate::rotation::{Quat, Vec3};
+
+/// The turn from a Z-up world (AMASS, 3ds Max exports) into the canonical Y-up one: -90 degrees
+/// about X, so +Z (up) becomes +Y and +Y becomes -Z. Its inverse ([`Quat::conj`]) turns the
+/// canonical world into a Z-up one (the robot world).
+pub const Z_UP_TO_Y_UP: Quat = Quat { w: FRAC_1_SQRT_2, x: -FRAC_1_SQRT_2, y: 0.0, z: 0.0 };
 
 /// Number of joints in the 63-D motion space (SMPL-X body joints 1-21).
 pub const NUM_JOINTS: usize = 21;
@@ -122,6 +129,16 @@ pub fn segment_child(j: usize) -> Option<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn z_up_to_y_up_turns_up_into_up_and_is_a_rotation() {
+        let close = |a: Vec3, b: Vec3| a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-15);
+        assert!(close(Z_UP_TO_Y_UP.rotate([0.0, 0.0, 1.0]), [0.0, 1.0, 0.0]), "Z-up's up is the canonical up");
+        assert!(close(Z_UP_TO_Y_UP.rotate([0.0, 1.0, 0.0]), [0.0, 0.0, -1.0]));
+        assert!(close(Z_UP_TO_Y_UP.conj().rotate([0.0, 1.0, 0.0]), [0.0, 0.0, 1.0]), "the inverse turns Y up into Z up");
+        let q = Quat::from_axis_angle([-std::f64::consts::FRAC_PI_2, 0.0, 0.0]);
+        assert!(close([q.w, q.x, q.y], [Z_UP_TO_Y_UP.w, Z_UP_TO_Y_UP.x, Z_UP_TO_Y_UP.y]), "-90 degrees about X");
+    }
 
     #[test]
     fn tree_is_topological_and_named() {

@@ -49,7 +49,7 @@ impl UpAxis {
     pub fn to_canonical(self) -> Quat {
         match self {
             UpAxis::Y => Quat::IDENTITY,
-            UpAxis::Z => Quat::from_axis_angle_parts([1.0, 0.0, 0.0], -std::f64::consts::FRAC_PI_2),
+            UpAxis::Z => crate::skeleton::Z_UP_TO_Y_UP,
         }
     }
 }

@@ -112,6 +112,17 @@ impl MotionSource for BvhSource {
     }
 }
 
+/// Loads any human motion file by its name: `.npz` is an SMPL-family parameter file (AMASS or
+/// per-frame SMPL-X), anything else a BVH (`.bvh`, `.bvh.gz`) mapped with `profile` or, when `None`,
+/// the profile detected from its skeleton. Canonicalized at `fps`.
+pub fn load_motion(path: &Path, profile: Option<RigProfile>, fps: f64) -> Result<Loaded, SourceError> {
+    if path.to_string_lossy().to_ascii_lowercase().ends_with(".npz") {
+        SmplSource::default().load(path, fps)
+    } else {
+        BvhSource { profile, fps_override: None }.load(path, fps)
+    }
+}
+
 /// SMPL, SMPL-H and SMPL-X parameter files (AMASS-style or per-frame estimator output).
 #[derive(Clone, Debug, Default)]
 pub struct SmplSource {

@@ -26,7 +26,7 @@ use std::path::{Path, PathBuf};
 use flate2::read::MultiGzDecoder;
 use flate2::write::GzEncoder;
 use npyz::npz::NpzWriter;
-use wbwam_motion::npz::{unicode_descr, write_array, write_atomically, NpzError, NpzReader};
+use wbwam_motion::npz::{unicode_descr, write_array, NpzError, NpzReader};
 use wbwam_motion::Quat;
 
 /// Columns before the joints in a Unitree CSV row: root position (3) and quaternion x, y, z, w (4).
@@ -39,6 +39,9 @@ pub const QUAT_NORM_TOLERANCE: f64 = 1e-3;
 /// Errors of the joint-state readers, writers and joint selection; every variant names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum HumanoidError {
+    /// The file could not be written atomically.
+    #[error(transparent)]
+    Write(#[from] wbwam_atomic::AtomicError),
     /// Opening, reading, creating, writing or renaming the file failed.
     #[error("{}: {source}", .path.display())]
     Io {
@@ -417,7 +420,7 @@ pub fn write_unitree_csv(path: impl AsRef<Path>, motion: &JointStateMotion) -> R
         return Err(HumanoidError::MissingRoot { path: path.to_path_buf() });
     };
     let gzip = is_gzip_name(path);
-    let written = write_atomically(path, |file| {
+    let written = wbwam_atomic::write_with(path, |file| {
         let out = BufWriter::new(file);
         if gzip {
             let mut gz = GzEncoder::new(out, flate2::Compression::default());
@@ -429,7 +432,7 @@ pub fn write_unitree_csv(path: impl AsRef<Path>, motion: &JointStateMotion) -> R
             out.flush()
         }
     });
-    written.map_err(|source| HumanoidError::Io { path: path.to_path_buf(), source })
+    Ok(written?)
 }
 
 /// The CSV rows of `motion`: position, quaternion x, y, z, w, joints.
@@ -451,7 +454,7 @@ fn write_csv_rows(out: &mut impl Write, motion: &JointStateMotion, pos: &[[f64; 
 pub fn write_joint_npz(path: impl AsRef<Path>, motion: &JointStateMotion) -> Result<(), HumanoidError> {
     let path = path.as_ref();
     motion.validate()?;
-    let written = write_atomically(path, |file| {
+    let written = wbwam_atomic::write_with(path, |file| {
         let mut npz = NpzWriter::new(BufWriter::new(file));
         let (t, d) = (motion.frames() as u64, motion.dof() as u64);
         write_array::<f64, _>(&mut npz, "fps", "<f8", &[], [&motion.fps])?;
@@ -466,7 +469,7 @@ pub fn write_joint_npz(path: impl AsRef<Path>, motion: &JointStateMotion) -> Res
         }
         npz.zip_writer().finish()?.flush()
     });
-    written.map_err(|source| HumanoidError::Io { path: path.to_path_buf(), source })
+    Ok(written?)
 }
 
 /// Reads an npz of the layout in the module doc.

@@ -8,6 +8,7 @@
 
 pub mod agreement;
 pub mod builtin;
+pub mod describe;
 pub mod gmr;
 pub mod humanoid;
 pub mod ik;
@@ -15,6 +16,7 @@ pub mod kinematics;
 pub mod lerobot;
 pub mod mjcf;
 pub mod model;
+pub mod pipeline;
 pub mod retarget;
 pub mod urdf;
 

@@ -20,11 +20,9 @@
 //! lowest sole point is below the ground has its root raised by exactly that much, so no frame
 //! penetrates; the report says how many frames that touched and by how much.
 
-use std::f64::consts::FRAC_1_SQRT_2;
-
 use wbwam_motion::motion::forward_kinematics;
 use wbwam_motion::rotation::{add, norm, sub};
-use wbwam_motion::skeleton::{JOINT_NAMES, NUM_SKELETON_JOINTS, CANONICAL_HEIGHT_M};
+use wbwam_motion::skeleton::{JOINT_NAMES, NUM_SKELETON_JOINTS, CANONICAL_HEIGHT_M, Z_UP_TO_Y_UP};
 use wbwam_motion::{CanonicalMotion, Quat};
 
 use crate::builtin::RobotSpec;
@@ -32,8 +30,9 @@ use crate::gmr::{IkConfig, IkEntry};
 use crate::ik::{FrameTask, IkOptions, IkSolver};
 use crate::kinematics::{forward, Pose, RobotState};
 
-/// The canonical world (Y up, facing +Z) to the robot world (Z up): +90 degrees about X.
-pub const Y_UP_TO_Z_UP: Quat = Quat { w: FRAC_1_SQRT_2, x: FRAC_1_SQRT_2, y: 0.0, z: 0.0 };
+/// The canonical world (Y up, facing +Z) to the robot world (Z up): +90 degrees about X, the
+/// inverse of the motion library's [`Z_UP_TO_Y_UP`].
+pub const Y_UP_TO_Z_UP: Quat = Quat { w: Z_UP_TO_Y_UP.w, x: -Z_UP_TO_Y_UP.x, y: -Z_UP_TO_Y_UP.y, z: -Z_UP_TO_Y_UP.z };
 
 /// A problem retargeting.
 #[derive(Debug, thiserror::Error)]
@@ -177,6 +176,23 @@ pub struct RetargetReport {
     pub mean_ik_steps: f64,
     /// Frames where the fresh start beat the warm start.
     pub restarts: usize,
+}
+
+impl RetargetReport {
+    /// The quality figures in one line, for reports.
+    pub fn quality_line(&self) -> String {
+        format!(
+            "body position error {:.1} cm; limit violations {}; lowest sole {:.3} m ({} frames lifted, max {:.3} m); human shifted {:+.3} m; max joint step {:.1} deg, {} jumps > 20 deg",
+            self.mean_position_error_cm,
+            self.limit_violations,
+            self.min_sole_height_m,
+            self.lifted_frames,
+            self.max_lift_m,
+            -self.human_ground_shift_m,
+            self.max_joint_step_rad.to_degrees(),
+            self.joint_jumps
+        )
+    }
 }
 
 /// A fresh start replaces the warm one when its task cost is below this fraction of the warm cost.

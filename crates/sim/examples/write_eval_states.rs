@@ -2,7 +2,6 @@
 //! the generator. Run deliberately (`cargo run -p wbwam-sim --example write_eval_states`) when the
 //! evaluation states are meant to change; a test fails while file and generator disagree.
 
-use std::io::Write;
 use std::path::Path;
 use std::process::ExitCode;
 
@@ -18,7 +17,7 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    match wbwam_motion::npz::write_atomically(path, |f| f.write_all(text.as_bytes())) {
+    match wbwam_atomic::write(path, text.as_bytes()) {
         Ok(()) => {
             println!("wrote {} ({} states)", path.display(), all.len());
             ExitCode::SUCCESS

@@ -217,7 +217,7 @@ pub fn generate(task: TaskKind, episodes: usize, out: &Path, jobs: usize, overwr
         for _ in 0..jobs {
             s.spawn(|| {
                 let setup = || -> Result<(Env, ExpertAgent), EvalError> {
-                    let model = wbwam_robot::builtin::model_by_name("g1-hw").expect("built in").map_err(|e| SimError::Robot(e.to_string()))?;
+                    let model = wbwam_robot::builtin::model_by_name("g1-hw").expect("built in").map_err(SimError::Robot)?;
                     Ok((Env::new(task, ObsMode::Rgb)?, ExpertAgent(Expert::new(model))))
                 };
                 let (mut env, mut agent) = match setup() {

@@ -38,12 +38,15 @@ pub enum SimError {
         /// MuJoCo's message.
         message: String,
     },
-    /// The renderer could not start (EGL).
+    /// The renderer could not start (EGL) or render.
     #[error("cannot render the egocentric camera: {0}")]
-    Render(String),
+    Render(#[from] mujoco_rs::renderer::RendererError),
+    /// The renderer gave no RGB buffer.
+    #[error("cannot render the egocentric camera: no RGB buffer")]
+    NoRgb,
     /// The robot model did not load.
     #[error("robot model: {0}")]
-    Robot(String),
+    Robot(wbwam_robot::ModelError),
     /// The built scene lacks a named element the environment needs.
     #[error("the scene has no {kind} named {name:?}")]
     MissingName {
@@ -194,7 +197,7 @@ impl Env {
 
     /// An environment with a given pelvis support.
     pub fn with_support(task: TaskKind, mode: ObsMode, support: Box<dyn PelvisSupport>) -> Result<Env, SimError> {
-        let robot = wbwam_robot::builtin::model_by_name("g1-hw").expect("g1-hw is built in").map_err(|e| SimError::Robot(e.to_string()))?;
+        let robot = wbwam_robot::builtin::model_by_name("g1-hw").expect("g1-hw is built in").map_err(SimError::Robot)?;
         Ok(Env { task, mode, robot, support, episode: None })
     }
 
@@ -261,7 +264,7 @@ impl Env {
                     .height(IMAGE_SIZE as u32)
                     .camera(MjvCamera::new_fixed(ids.ego))
                     .build(data.model())
-                    .map_err(|e| SimError::Render(e.to_string()))?,
+                    .map_err(SimError::Render)?,
             ),
         };
         let mut ep = Episode {
@@ -351,10 +354,10 @@ impl Env {
             .height(height as u32)
             .camera(MjvCamera::new_fixed(cam))
             .build(ep.data.model())
-            .map_err(|e| SimError::Render(e.to_string()))?;
-        r.sync_data(&mut ep.data).map_err(|e| SimError::Render(e.to_string()))?;
-        r.render().map_err(|e| SimError::Render(e.to_string()))?;
-        Ok(r.rgb_flat().ok_or_else(|| SimError::Render("no RGB buffer".into()))?.to_vec())
+            .map_err(SimError::Render)?;
+        r.sync_data(&mut ep.data).map_err(SimError::Render)?;
+        r.render().map_err(SimError::Render)?;
+        Ok(r.rgb_flat().ok_or(SimError::NoRgb)?.to_vec())
     }
 
     /// The full `qpos` and `qvel` (robot first, then 7 / 6 per object), for determinism checks;
@@ -513,9 +516,9 @@ impl Episode {
     fn observe(&mut self, mode: ObsMode) -> Result<Observation, SimError> {
         let image = match (mode, self.renderer.as_mut()) {
             (ObsMode::Rgb, Some(r)) => {
-                r.sync_data(&mut self.data).map_err(|e| SimError::Render(e.to_string()))?;
-                r.render().map_err(|e| SimError::Render(e.to_string()))?;
-                Some(r.rgb_flat().ok_or_else(|| SimError::Render("no RGB buffer".into()))?.to_vec())
+                r.sync_data(&mut self.data).map_err(SimError::Render)?;
+                r.render().map_err(SimError::Render)?;
+                Some(r.rgb_flat().ok_or(SimError::NoRgb)?.to_vec())
             }
             _ => None,
         };

@@ -62,6 +62,26 @@ pub enum EvalError {
         /// Rollout index.
         rollout: usize,
     },
+    /// A `--policy` spec names no policy.
+    #[error("unknown policy {spec:?}: use expert, static, replay:DATASET_DIR or ws://HOST:PORT")]
+    UnknownPolicy {
+        /// The spec as given.
+        spec: String,
+    },
+    /// A replay dataset could not be read, or holds no demonstrations.
+    #[error("replay {dir}: {reason}")]
+    Replay {
+        /// The dataset directory.
+        dir: PathBuf,
+        /// What is wrong.
+        reason: Box<crate::demos::DemoError>,
+    },
+    /// A replay dataset holds no demonstrations.
+    #[error("{dir} holds no demonstrations to replay")]
+    NothingToReplay {
+        /// The dataset directory.
+        dir: PathBuf,
+    },
     /// Writing a result file failed.
     #[error("cannot write {path}: {source}")]
     Io {
@@ -315,7 +335,7 @@ pub struct Pictures {
 /// (and the last), with the episode's scoring.
 pub fn expert_pictures(task: TaskKind, seed: u64, every: usize, overview: (usize, usize)) -> Result<Pictures, EvalError> {
     let mut env = Env::new(task, crate::env::ObsMode::Rgb)?;
-    let model = wbwam_robot::builtin::model_by_name("g1-hw").expect("built in").map_err(|e| SimError::Robot(e.to_string()))?;
+    let model = wbwam_robot::builtin::model_by_name("g1-hw").expect("built in").map_err(SimError::Robot)?;
     let mut agent = ExpertAgent(Expert::new(model));
     let mut obs = env.reset_to(InitState::from_seed(task, seed))?;
     agent.reset(&env, 0)?;
@@ -446,4 +466,63 @@ mod tests {
         assert!((s.ci95[0] - (50.0 - 11.316_065)).abs() < 1e-4, "{:?}", s.ci95);
         assert!((s.ci95[1] - (50.0 + 11.316_065)).abs() < 1e-4);
     }
+}
+
+/// The agent a `--policy` spec names, with its name for reports: `expert` (the privileged scripted
+/// expert), `static` (holds the pose), `replay:DATASET_DIR` (a demonstration dataset's actions
+/// open-loop; `{task}` in the path becomes the task's name) or `ws://HOST:PORT` (an openpi-style
+/// policy server).
+pub fn agent_from_spec(task: TaskKind, spec: &str) -> Result<(Box<dyn Agent>, String), EvalError> {
+    if spec == "expert" {
+        let model = wbwam_robot::builtin::model_by_name("g1-hw").expect("g1-hw is built in").map_err(SimError::Robot)?;
+        return Ok((Box::new(ExpertAgent(Expert::new(model))), "expert".into()));
+    }
+    if spec == "static" {
+        return Ok((Box::new(StaticAgent), "static".into()));
+    }
+    if let Some(dir) = spec.strip_prefix("replay:") {
+        let dir = PathBuf::from(dir.replace("{task}", task.name()));
+        let episodes = crate::demos::read_actions(&dir, task).map_err(|e| EvalError::Replay { dir: dir.clone(), reason: Box::new(e) })?;
+        if episodes.is_empty() {
+            return Err(EvalError::NothingToReplay { dir });
+        }
+        return Ok((Box::new(ReplayAgent::new(episodes)), "replay".into()));
+    }
+    if spec.starts_with("ws://") {
+        let client = wbwam_policy::WebsocketPolicy::connect(spec, wbwam_policy::ConnectOptions::default())?;
+        return Ok((Box::new(PolicyAgent::new(client)), spec.to_string()));
+    }
+    Err(EvalError::UnknownPolicy { spec: spec.to_string() })
+}
+
+/// The evaluation table (Markdown) of task summaries.
+pub fn summary_table(rows: &[TaskSummary]) -> String {
+    use std::fmt::Write as _;
+    let split = |score: Option<f64>| score.map_or("-".into(), |s| format!("{s:.1}"));
+    let mut out = String::from(
+        "| task | policy | rollouts | score % | 95 % CI | seen / unseen % | milestones reached | support force mean / peak (% weight) | slip (cm/s) | falls | real-time factor |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for s in rows {
+        let m: Vec<String> = s.milestone_rates.iter().map(|(n, r)| format!("{n} {:.0}%", 100.0 * r)).collect();
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {:.1} | {:.1}-{:.1} | {} / {} | {} | {:.1} / {:.1} | {:.2} | {} | {:.1} |",
+            s.task,
+            s.policy,
+            s.rollouts,
+            s.score,
+            s.ci95[0],
+            s.ci95[1],
+            split(s.score_by_split[0]),
+            split(s.score_by_split[1]),
+            m.join(", "),
+            s.support_force_pct[0],
+            s.support_force_pct[1],
+            s.slip_cm_per_s,
+            s.falls,
+            s.real_time_factor
+        );
+    }
+    out
 }

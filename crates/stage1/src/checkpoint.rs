@@ -15,7 +15,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use wbwam_engine::optim::AdamW;
-use wbwam_engine::params::{bytemuck_f32, read_f32_into, write_atomic, ParamStore};
+use wbwam_atomic::PartialDir;
+use wbwam_engine::params::{bytemuck_f32, read_f32_into, ParamStore};
 use wbwam_models::motion_expert::{MotionExpert, MotionExpertConfig};
 
 use crate::batch::Normalizer;
@@ -57,35 +58,17 @@ fn cerr(path: &Path, message: impl Into<String>) -> Stage1Error {
     Stage1Error::Checkpoint { path: path.to_path_buf(), message: message.into() }
 }
 
-/// Writes a checkpoint to `dir` atomically: into a temporary sibling, then renamed over `dir`.
+/// Writes a checkpoint to `dir` atomically (built as `dir.partial`, then renamed over `dir`).
 pub fn save(dir: &Path, config: &Stage1Config, model: &MotionExpert, store: &ParamStore, opt: &AdamW, normalizer: &Normalizer, state: &TrainState) -> Result<()> {
-    let parent = dir.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).map_err(io_err(parent))?;
-    let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("checkpoint");
-    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
-    }
-    std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
-    let write = |file: &str, bytes: &[u8]| -> Result<()> {
-        let p = tmp.join(file);
-        std::fs::write(&p, bytes).map_err(io_err(p))
-    };
-    write("config.toml", toml::to_string_pretty(config).map_err(|e| cerr(dir, e.to_string()))?.as_bytes())?;
-    write("model.json", serde_json::to_string_pretty(&model.config).expect("config serializes").as_bytes())?;
+    let partial = PartialDir::create(dir)?;
+    partial.write("config.toml", toml::to_string_pretty(config).map_err(|e| cerr(dir, e.to_string()))?.as_bytes())?;
+    partial.write("model.json", serde_json::to_string_pretty(&model.config).expect("config serializes").as_bytes())?;
     let meta = HashMap::from([("format".to_string(), "wbwam-motion-expert".to_string()), ("step".to_string(), state.step.to_string())]);
-    write("model.safetensors", &store.to_safetensors(Some(meta)))?;
-    write("optimizer.safetensors", &optimizer_bytes(opt))?;
-    write("normalizer.json", serde_json::to_string_pretty(normalizer).expect("serializes").as_bytes())?;
-    write("state.json", serde_json::to_string_pretty(state).expect("serializes").as_bytes())?;
-    let old = parent.join(format!(".{name}.old-{}", std::process::id()));
-    if dir.exists() {
-        std::fs::rename(dir, &old).map_err(io_err(dir))?;
-    }
-    std::fs::rename(&tmp, dir).map_err(io_err(dir))?;
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(io_err(&old))?;
-    }
+    partial.write("model.safetensors", &store.to_safetensors(Some(meta)))?;
+    partial.write("optimizer.safetensors", &optimizer_bytes(opt))?;
+    partial.write("normalizer.json", serde_json::to_string_pretty(normalizer).expect("serializes").as_bytes())?;
+    partial.write("state.json", serde_json::to_string_pretty(state).expect("serializes").as_bytes())?;
+    partial.commit()?;
     Ok(())
 }
 
@@ -160,7 +143,7 @@ pub fn truncate_metrics(path: &Path, step: u64) -> Result<()> {
         .filter(|l| serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["step"].as_u64()).is_some_and(|s| s <= step))
         .map(|l| format!("{l}\n"))
         .collect();
-    write_atomic(path, kept.as_bytes())?;
+    wbwam_atomic::write(path, kept.as_bytes())?;
     Ok(())
 }
 

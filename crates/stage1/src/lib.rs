@@ -5,12 +5,14 @@
 //! - [`schedule`]: warmup then cosine with restarts.
 //! - [`checkpoint`]: checkpoint directories, written atomically.
 //! - [`train`]: the pretraining loop, resumable exactly.
+//! - [`curve`]: the learning curve of a run's `metrics.jsonl`, as a PNG.
 //! - [`eval`]: MPJRE on the held-out split against Static and constant velocity.
 //! - [`study`]: the scaling study over nested subsets.
 
 pub mod batch;
 pub mod checkpoint;
 pub mod config;
+pub mod curve;
 pub mod eval;
 pub mod schedule;
 pub mod study;
@@ -43,6 +45,12 @@ pub enum Stage1Error {
     /// The text embeddings are missing or stale.
     #[error("text embeddings: {0}\n  (run `wbwam text embed --corpus DIR` first)")]
     Text(String),
+    /// A picture could not be drawn or written.
+    #[error(transparent)]
+    Picture(#[from] wbwam_viz::VizError),
+    /// A result could not be written atomically.
+    #[error(transparent)]
+    Write(#[from] wbwam_atomic::AtomicError),
     /// Parameters could not be read or written.
     #[error(transparent)]
     Params(#[from] wbwam_engine::params::ParamError),

@@ -12,7 +12,7 @@
 //! ```
 //!
 //! Row 0 is always the empty string (its special tokens only): sequences without text train with
-//! it. A cache folder is written as `<name>.partial-<pid>` and renamed into place, so readers see
+//! it. A cache folder is written as `<name>.partial` and renamed into place, so readers see
 //! the old cache, the new one, or none. [`wbwam_corpus::store::Corpus::open`] reads only the files
 //! it knows, so the extra folder leaves the corpus readable and its checksums valid; a corpus
 //! rebuild (which replaces the whole directory) drops the cache with the texts it was made from.
@@ -34,9 +34,9 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::collections::{BTreeMap, HashMap};
 use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use wbwam_atomic::PartialDir;
 use wbwam_corpus::store::{Corpus, INDEX_FILE as CORPUS_INDEX_FILE};
 
 /// Folder of the caches, relative to the corpus directory.
@@ -206,67 +206,29 @@ pub fn embed_corpus(
     })
 }
 
-/// Write the two files into `<dir>.partial-<pid>`, fsync, and rename it to `dir` (an existing
-/// cache is renamed aside first and deleted after).
+/// Write the two files into `<dir>.partial` and rename it onto `dir` ([`wbwam_atomic::PartialDir`]:
+/// an existing cache is replaced whole).
 fn write_cache(dir: &Path, name: &str, index: &CacheIndex, tokens: &[f32], lengths: &[i64]) -> Result<(), TextError> {
-    let parent = dir.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
-    fs::create_dir_all(&parent).map_err(io_err(&parent))?;
-    let pid = std::process::id();
-    let tmp = parent.join(format!("{name}.partial-{pid}"));
-    let old = parent.join(format!("{name}.old-{pid}"));
-    for p in [&tmp, &old] {
-        if fs::symlink_metadata(p).is_ok() {
-            fs::remove_dir_all(p).map_err(io_err(p))?;
-        }
-    }
-    fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
-    let result = (|| {
-        let tpath = tmp.join(TOKENS_FILE);
-        let tok_bytes: Vec<u8> = tokens.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let len_bytes: Vec<u8> = lengths.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let st_err = |source| TextError::SafeTensors { path: tpath.clone(), source };
-        let views = [
-            (
-                "tokens",
-                TensorView::new(Dtype::F32, vec![index.count, index.max_tokens, index.dim], &tok_bytes)
-                    .map_err(st_err)?,
-            ),
-            ("lengths", TensorView::new(Dtype::I64, vec![index.count], &len_bytes).map_err(st_err)?),
-        ];
-        let meta = Some(HashMap::from([
-            ("encoder".to_string(), name.to_string()),
-            ("layout".to_string(), "tokens (U, max_tokens, dim) f32 zero-padded; lengths (U,) i64".to_string()),
-        ]));
-        let st_bytes = safetensors::serialize(views, &meta).map_err(st_err)?;
-        write_synced(&tpath, &st_bytes)?;
-        let ipath = tmp.join(INDEX_FILE);
-        let json =
-            serde_json::to_vec_pretty(index).map_err(|source| TextError::Json { path: ipath.clone(), source })?;
-        write_synced(&ipath, &json)?;
-        if fs::symlink_metadata(dir).is_ok() {
-            fs::rename(dir, &old).map_err(io_err(dir))?;
-        }
-        fs::rename(&tmp, dir).map_err(io_err(dir))
-    })();
-    if result.is_err() {
-        let _ = fs::remove_dir_all(&tmp);
-        if fs::symlink_metadata(dir).is_err() {
-            // Put the previous cache back; the first error is the one to report.
-            let _ = fs::rename(&old, dir);
-        }
-    }
-    result?;
-    if fs::symlink_metadata(&old).is_ok() {
-        fs::remove_dir_all(&old).map_err(io_err(&old))?;
-    }
+    let partial = PartialDir::create(dir)?;
+    let tpath = partial.path().join(TOKENS_FILE);
+    let tok_bytes: Vec<u8> = tokens.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let len_bytes: Vec<u8> = lengths.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let st_err = |source| TextError::SafeTensors { path: tpath.clone(), source };
+    let views = [
+        ("tokens", TensorView::new(Dtype::F32, vec![index.count, index.max_tokens, index.dim], &tok_bytes).map_err(st_err)?),
+        ("lengths", TensorView::new(Dtype::I64, vec![index.count], &len_bytes).map_err(st_err)?),
+    ];
+    let meta = Some(HashMap::from([
+        ("encoder".to_string(), name.to_string()),
+        ("layout".to_string(), "tokens (U, max_tokens, dim) f32 zero-padded; lengths (U,) i64".to_string()),
+    ]));
+    let st_bytes = safetensors::serialize(views, &meta).map_err(st_err)?;
+    partial.write(TOKENS_FILE, &st_bytes)?;
+    let json = serde_json::to_vec_pretty(index)
+        .map_err(|source| TextError::Json { path: partial.path().join(INDEX_FILE), source })?;
+    partial.write(INDEX_FILE, &json)?;
+    partial.commit()?;
     Ok(())
-}
-
-/// Write `bytes` to `path` and fsync it.
-fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), TextError> {
-    let mut f = fs::File::create(path).map_err(io_err(path))?;
-    f.write_all(bytes).map_err(io_err(path))?;
-    f.sync_all().map_err(io_err(path))
 }
 
 /// An opened cache: index in memory, `tokens.safetensors` memory-mapped (lookups are zero-copy).

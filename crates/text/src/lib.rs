@@ -32,6 +32,9 @@ pub const MAX_TEXT_TOKENS: usize = 32;
 /// tensor or value at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum TextError {
+    /// A result could not be written atomically.
+    #[error(transparent)]
+    Write(#[from] wbwam_atomic::AtomicError),
     /// A file system operation failed.
     #[error("I/O error on {path}: {source}")]
     Io {

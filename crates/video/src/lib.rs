@@ -81,6 +81,9 @@ impl VideoConfig {
 /// Everything that can go wrong writing or reading a video; each variant names the file concerned.
 #[derive(Debug, thiserror::Error)]
 pub enum VideoError {
+    /// The video file could not be created or renamed into place.
+    #[error(transparent)]
+    Write(#[from] wbwam_atomic::AtomicError),
     /// A file system operation on `path` failed.
     #[error("{path}: {op}: {source}")]
     Io {

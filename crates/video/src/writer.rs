@@ -4,8 +4,8 @@
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 
+use wbwam_atomic::PendingFile;
 use mp4::{AvcConfig, MediaConfig, Mp4Config, Mp4Sample, TrackConfig, TrackType};
 use openh264::encoder::{
     Complexity, Encoder, EncoderConfig, FrameRate, FrameType, IntraFramePeriod, QpRange, RateControlMode, VuiConfig,
@@ -31,9 +31,6 @@ const INTRA_PERIOD_FRAMES: u32 = 10;
 /// saturated scene by 4:2:0 chroma subsampling alone, not by the codec.)
 const QP: u8 = 20;
 
-/// Distinguishes temporary files of writers in the same process.
-static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
-
 /// Summary of a finished video file.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct VideoSummary {
@@ -53,24 +50,9 @@ pub struct VideoSummary {
     pub pix_fmt: &'static str,
 }
 
-/// Removes the temporary file when dropped, unless disarmed after the final rename.
-struct TempFile {
-    path: PathBuf,
-    armed: bool,
-}
-
-impl Drop for TempFile {
-    fn drop(&mut self) {
-        if self.armed {
-            // Best effort: the file may never have been created, and Drop cannot report errors.
-            let _ = std::fs::remove_file(&self.path);
-        }
-    }
-}
-
 /// Encodes RGB frames into an H.264 MP4 at `path`.
 ///
-/// Frames go to a hidden temporary sibling (`.<name>.<pid>-<n>.tmp`, same directory so the rename is
+/// Frames go to a hidden temporary sibling ([`PendingFile`]: same directory, so the rename is
 /// atomic); [`Mp4Writer::finish`] writes the `moov` index and renames it onto `path`. A writer dropped
 /// without `finish` (early return, panic) removes its temporary file, so `path` never holds a
 /// half-written video.
@@ -84,30 +66,16 @@ pub struct Mp4Writer {
     /// SPS and PPS of the stream (without start codes), set by the first frame; the track is added then.
     param_sets: Option<(Vec<u8>, Vec<u8>)>,
     frames: usize,
-    /// Declared last so that the file handle above is closed before the file is removed.
-    temp: TempFile,
+    /// The temporary file, removed if the writer is dropped unfinished; declared last so that the
+    /// file handle above is closed before that.
+    temp: PendingFile,
 }
 
 impl Mp4Writer {
     /// Starts a video at `path` (written to a temporary sibling until [`Mp4Writer::finish`]).
     pub fn create(path: &Path, config: VideoConfig) -> Result<Self, VideoError> {
         config.validate()?;
-        let name = path.file_name().ok_or_else(|| VideoError::Io {
-            path: path.to_path_buf(),
-            op: "create".into(),
-            source: std::io::Error::new(std::io::ErrorKind::InvalidInput, "path has no file name"),
-        })?;
-        let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
-        let mut temp_name = std::ffi::OsString::from(".");
-        temp_name.push(name);
-        temp_name.push(format!(".{}-{n}.tmp", std::process::id()));
-        let temp = TempFile { path: path.with_file_name(temp_name), armed: true };
-
-        let file = File::create(&temp.path).map_err(|source| VideoError::Io {
-            path: temp.path.clone(),
-            op: "create temporary video file".into(),
-            source,
-        })?;
+        let (temp, file) = PendingFile::create(path)?;
         let mp4_config = Mp4Config {
             major_brand: (*b"isom").into(),
             minor_version: 512,
@@ -116,7 +84,7 @@ impl Mp4Writer {
             timescale: config.fps * TICKS_PER_FRAME,
         };
         let mp4 = mp4::Mp4Writer::write_start(BufWriter::new(file), &mp4_config)
-            .map_err(|e| mp4_error(&temp.path, &e))?;
+            .map_err(|e| mp4_error(temp.temp_path(), &e))?;
 
         let encoder = Encoder::with_api_config(OpenH264API::from_source(), encoder_config(config.fps)).map_err(
             |e| VideoError::Encoder { path: path.to_path_buf(), index: 0, message: e.to_string() },
@@ -187,7 +155,7 @@ impl Mp4Writer {
             is_sync: matches!(frame_type, FrameType::IDR),
             bytes: sample.into(),
         };
-        self.mp4.write_sample(1, &sample).map_err(|e| mp4_error(&self.temp.path, &e))?;
+        self.mp4.write_sample(1, &sample).map_err(|e| mp4_error(self.temp.temp_path(), &e))?;
         self.frames += 1;
         Ok(())
     }
@@ -213,7 +181,7 @@ impl Mp4Writer {
                     language: "und".into(),
                     media_conf: MediaConfig::AvcConfig(avc),
                 };
-                self.mp4.add_track(&track).map_err(|e| mp4_error(&self.temp.path, &e))?;
+                self.mp4.add_track(&track).map_err(|e| mp4_error(self.temp.temp_path(), &e))?;
                 self.param_sets = Some((sps, pps));
                 Ok(())
             }
@@ -234,17 +202,13 @@ impl Mp4Writer {
         if self.frames == 0 {
             return Err(VideoError::NoFrames { path: self.path });
         }
-        self.mp4.write_end().map_err(|e| mp4_error(&self.temp.path, &e))?;
-        let temp_path = self.temp.path.clone();
+        self.mp4.write_end().map_err(|e| mp4_error(self.temp.temp_path(), &e))?;
+        let temp_path = self.temp.temp_path().to_path_buf();
         let io_err = |op: &str, source| VideoError::Io { path: temp_path.clone(), op: op.into(), source };
         let file = self.mp4.into_writer().into_inner().map_err(|e| io_err("flush", e.into_error()))?;
-        // Sync before the rename, so a crash cannot leave `path` naming a file whose data never landed.
-        file.sync_all().map_err(|e| io_err("sync", e))?;
         let bytes = file.metadata().map_err(|e| io_err("stat", e))?.len();
-        drop(file);
-        std::fs::rename(&self.temp.path, &self.path)
-            .map_err(|e| io_err(&format!("rename to {}", self.path.display()), e))?;
-        self.temp.armed = false;
+        // fsync, rename onto `path`, fsync the folder.
+        self.temp.commit(file)?;
         Ok(VideoSummary {
             frames: self.frames,
             bytes,

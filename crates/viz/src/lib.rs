@@ -1,4 +1,5 @@
-//! Pictures of motion: skeleton filmstrips; and learning curves ([`curves`]).
+//! Pictures of motion: skeleton filmstrips, the commands' previews of files, corpora and retargets
+//! ([`preview`]), image grids ([`grid`]) and learning curves ([`curves`]).
 //!
 //! A filmstrip is a grid of small panels: one row per [`Track`] (a skeleton over time), one column per
 //! sampled frame. It is meant for eyeballing motion data (did the retarget put the arms where they
@@ -18,11 +19,10 @@
 pub mod curves;
 mod font;
 pub mod grid;
+pub mod preview;
 mod render;
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use tiny_skia::Pixmap;
 use wbwam_motion::skeleton::{JOINT_NAMES, NUM_SKELETON_JOINTS, PARENTS, POSE_DIM};
@@ -113,6 +113,12 @@ impl Default for FilmstripOptions {
 /// Why a filmstrip could not be rendered or saved.
 #[derive(Debug, thiserror::Error)]
 pub enum VizError {
+    /// A BVH could not be mapped onto the canonical skeleton for its preview.
+    #[error(transparent)]
+    Rig(#[from] wbwam_motion::rig::RigError),
+    /// The picture could not be written atomically.
+    #[error(transparent)]
+    Write(#[from] wbwam_atomic::AtomicError),
     /// The track list was empty.
     #[error("no tracks to draw")]
     NoTracks,
@@ -148,33 +154,13 @@ pub enum VizError {
     },
 }
 
-/// Save `pixmap` as a PNG at `path`, atomically: the bytes go to a temporary file in the same
-/// directory, which is then renamed over `path`, so a reader never sees a half-written picture.
+/// Save `pixmap` as a PNG at `path`, atomically ([`wbwam_atomic::write`]): a reader never sees a
+/// half-written picture.
 pub fn save_png(pixmap: &Pixmap, path: &Path) -> Result<(), VizError> {
-    let io_err = |source: std::io::Error| VizError::Io { path: path.to_path_buf(), source };
-    let bytes = pixmap.encode_png().map_err(|e| io_err(std::io::Error::other(e.to_string())))?;
-    let name = path
-        .file_name()
-        .ok_or_else(|| io_err(std::io::Error::new(std::io::ErrorKind::InvalidInput, "path has no file name")))?;
-    // Same directory so that the rename stays on one file system (and is atomic there); pid and a
-    // counter keep concurrent writers of the same path from sharing a temporary file.
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(name);
-    tmp_name.push(format!(".{}.{}.tmp", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed)));
-    let tmp = path.with_file_name(tmp_name);
-    let written = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(&bytes)?;
-        f.sync_all()?;
-        drop(f);
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = written {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io_err(e));
-    }
-    Ok(())
+    let bytes = pixmap
+        .encode_png()
+        .map_err(|e| VizError::Io { path: path.to_path_buf(), source: std::io::Error::other(e.to_string()) })?;
+    Ok(wbwam_atomic::write(path, &bytes)?)
 }
 
 /// Mix `rgb` towards white by `t` in 0..=1 (0 = unchanged, 1 = white).
