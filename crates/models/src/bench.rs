@@ -2,7 +2,7 @@
 //! (`../shared/reference/README.md`, `bench_torch.py`), so that the figures compare one to one.
 //!
 //! - [`bench_train`]: one step is the flow-matching loss (draw `s ~ U(0,1)` and `eps ~ N(0,1)`,
-//!   build `x_s`, encode the text, forward, MSE), then backward, `clip_grad_norm(1.0)`, AdamW
+//!   build `x_sigma`, encode the text, forward, MSE), then backward, `clip_grad_norm(1.0)`, AdamW
 //!   (lr 1e-4, betas 0.9/0.95, weight decay 0.02) and zeroing the gradients. Batch 64, 16 text
 //!   tokens padded as the reference's `make_inputs` (sample `i` keeps `max(4, L - i % (L/2))`).
 //!   Median over 20 steps after 3 warm-ups, split into fwd+loss, bwd and clip+adamw.
@@ -176,23 +176,23 @@ pub fn bench_train(name: &str, threads: usize, batch: usize, warmup: usize, step
         let mut opt = AdamW::new(store.len(), 0.9, 0.95, 0.02);
         let (mut acts, mut scratch) = (MotionActs::default(), MotionScratch::default());
         let per = c.future * c.motion_dim;
-        let (mut s, mut eps) = (vec![0.0f32; batch], vec![0.0f32; batch * per]);
-        let (mut x_s, mut target, mut d_vel) = (vec![0.0; batch * per], vec![0.0; batch * per], vec![0.0; batch * per]);
+        let (mut sigma, mut eps) = (vec![0.0f32; batch], vec![0.0f32; batch * per]);
+        let (mut x_sigma, mut target, mut d_vel) = (vec![0.0; batch * per], vec![0.0; batch * per], vec![0.0; batch * per]);
         store.zero_grad();
         let (mut tot, mut fwd, mut bwd, mut upd, mut losses) = (vec![], vec![], vec![], vec![], vec![]);
         for it in 0..warmup + steps {
             let t0 = std::time::Instant::now();
-            // s ~ U(0, 1) per sample, eps ~ N(0, 1).
-            rng.uniform(&mut s, 0.5);
-            s.iter_mut().for_each(|v| *v += 0.5);
+            // sigma ~ U(0, 1) per sample, eps ~ N(0, 1).
+            rng.uniform(&mut sigma, 0.5);
+            sigma.iter_mut().for_each(|v| *v += 0.5);
             rng.normal(&mut eps, 1.0);
-            for (b, &sb) in s.iter().enumerate() {
+            for (b, &sb) in sigma.iter().enumerate() {
                 let r = b * per..(b + 1) * per;
-                flow::interpolate(&fut[r.clone()], &eps[r.clone()], sb, &mut x_s[r.clone()]);
+                flow::interpolate(&fut[r.clone()], &eps[r.clone()], sb, &mut x_sigma[r.clone()]);
                 flow::target(&fut[r.clone()], &eps[r.clone()], &mut target[r]);
             }
             model.encode_text(store.values(), &TextInputs { tokens: &text, mask: &mask, len: TEXT_LEN }, batch, &mut acts);
-            model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: &x_s, sigma: &s }, &mut acts);
+            model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: &x_sigma, sigma: &sigma }, &mut acts);
             let loss = flow::mse_with_grad(&acts.velocity, &target, &mut d_vel);
             let t1 = std::time::Instant::now();
             let (p, mut g) = store.split();
@@ -247,9 +247,9 @@ pub fn bench_sample(name: &str, threads: usize, batch: usize, euler_steps: usize
             rng.normal(&mut x, 1.0);
             model.encode_text(store.values(), &TextInputs { tokens: &text, mask: &mask, len: TEXT_LEN }, batch, &mut acts);
             let mut sigma = sigma.clone();
-            flow::sample_euler(&mut x, euler_steps, |x_s, s, v| {
-                sigma.fill(s);
-                model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: x_s, sigma: &sigma }, &mut acts);
+            flow::sample_euler(&mut x, euler_steps, |x_sigma, sigma_i, v| {
+                sigma.fill(sigma_i);
+                model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: x_sigma, sigma: &sigma }, &mut acts);
                 v.copy_from_slice(&acts.velocity);
             });
             if it >= warmup {

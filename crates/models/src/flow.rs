@@ -1,14 +1,16 @@
-//! Flow matching, the one place that fixes the time convention.
+//! Flow matching, the one place that fixes the time convention. The flow time is called `sigma`
+//! everywhere (the models' inputs, Stage I's draws, the samplers).
 //!
-//! **s = 0 is data, s = 1 is noise.** `x_s = (1 - s) x + s eps`, and the model predicts the
-//! velocity `v = dx_s/ds = eps - x`. Training draws `u ~ U(0, 1)` and uses the shifted time
-//! `s = k u / (1 + (k - 1) u)` (shift `k = 1` in Stage I leaves `s = u`). Sampling integrates
-//! `dx/ds = v` with Euler steps on the uniform grid from s = 1 down to s = 0.
+//! **sigma = 0 is data, sigma = 1 is noise.** `x_sigma = (1 - sigma) x + sigma eps`, and the model
+//! predicts the velocity `v = dx_sigma/dsigma = eps - x`. Training draws `u ~ U(0, 1)` and uses the
+//! shifted time `sigma = k u / (1 + (k - 1) u)` (shift `k = 1` in Stage I leaves `sigma = u`).
+//! Sampling integrates `dx/dsigma = v` with Euler steps on the uniform grid from sigma = 1 down to
+//! sigma = 0.
 
-/// The noisy point `x_s = (1 - s) x + s eps` (one sample's future, any length).
-pub fn interpolate(x: &[f32], eps: &[f32], s: f32, out: &mut [f32]) {
+/// The noisy point `x_sigma = (1 - sigma) x + sigma eps` (one sample's future, any length).
+pub fn interpolate(x: &[f32], eps: &[f32], sigma: f32, out: &mut [f32]) {
     for ((o, a), e) in out.iter_mut().zip(x).zip(eps) {
-        *o = (1.0 - s) * a + s * e;
+        *o = (1.0 - sigma) * a + sigma * e;
     }
 }
 
@@ -19,7 +21,7 @@ pub fn target(x: &[f32], eps: &[f32], out: &mut [f32]) {
     }
 }
 
-/// The timestep shift `s = k u / (1 + (k - 1) u)`; `k > 1` moves mass toward noise.
+/// The timestep shift `sigma = k u / (1 + (k - 1) u)`; `k > 1` moves mass toward noise.
 pub fn shift_time(u: f32, k: f32) -> f32 {
     k * u / (1.0 + (k - 1.0) * u)
 }
@@ -29,16 +31,16 @@ pub fn euler_grid(steps: usize) -> Vec<f32> {
     (0..=steps).map(|i| 1.0 - i as f32 / steps as f32).collect()
 }
 
-/// Integrates `dx/ds = velocity(x, s)` from s = 1 to s = 0 in `steps` Euler steps, in place:
-/// `x <- x + (s_{i+1} - s_i) v(x, s_i)`. `x` holds the starting noise on entry.
+/// Integrates `dx/dsigma = velocity(x, sigma)` from sigma = 1 to sigma = 0 in `steps` Euler steps,
+/// in place: `x <- x + (sigma_{i+1} - sigma_i) v(x, sigma_i)`. `x` holds the starting noise on entry.
 pub fn sample_euler(x: &mut [f32], steps: usize, mut velocity: impl FnMut(&[f32], f32, &mut [f32])) {
     let grid = euler_grid(steps);
     let mut v = vec![0.0f32; x.len()];
     for i in 0..steps {
         velocity(x, grid[i], &mut v);
-        let ds = grid[i + 1] - grid[i];
+        let dsigma = grid[i + 1] - grid[i];
         for (xi, vi) in x.iter_mut().zip(&v) {
-            *xi += ds * vi;
+            *xi += dsigma * vi;
         }
     }
 }
@@ -64,10 +66,10 @@ mod tests {
         let (x, eps) = ([1.0f32, -2.0], [0.5f32, 3.0]);
         let mut out = [0.0f32; 2];
         interpolate(&x, &eps, 0.0, &mut out);
-        assert_eq!(out, x, "s = 0 is data");
+        assert_eq!(out, x, "sigma = 0 is data");
         interpolate(&x, &eps, 1.0, &mut out);
-        assert_eq!(out, eps, "s = 1 is noise");
-        // The target is d x_s / ds, by finite difference.
+        assert_eq!(out, eps, "sigma = 1 is noise");
+        // The target is d x_sigma / dsigma, by finite difference.
         let (mut a, mut b, mut t) = ([0.0f32; 2], [0.0f32; 2], [0.0f32; 2]);
         interpolate(&x, &eps, 0.3, &mut a);
         interpolate(&x, &eps, 0.4, &mut b);

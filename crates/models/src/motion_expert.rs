@@ -4,7 +4,7 @@
 //! names, so weights load from the reference's `state_dict`):
 //!
 //! ```text
-//! frames (B, 48, 63) = [history (B, 16, 63) ; x_s (B, 32, 63)]
+//! frames (B, 48, 63) = [history (B, 16, 63) ; x_sigma (B, 32, 63)]
 //! x   = Linear(63,D) - GELU(erf) - Linear(D,D) (frames) + pos_emb[t] + type_emb[seg(t)]
 //! e   = Linear(256,D) - SiLU - Linear(D,D) (sinusoid(1000 t))    t = 0 history, sigma future
 //! e0  = SiLU - Linear(D,6D) (e)                                   shared by every block
@@ -127,9 +127,9 @@ pub struct MotionInputs<'a> {
     pub batch: usize,
     /// History frames `(B, history, 63)`, normalized.
     pub history: &'a [f32],
-    /// Noisy future `x_s (B, future, 63)`.
+    /// Noisy future `x_sigma (B, future, 63)`.
     pub noisy_future: &'a [f32],
-    /// Flow time per sample `(B)`, s = 1 is noise.
+    /// Flow time per sample `(B)`, sigma = 1 is noise ([`crate::flow`]).
     pub sigma: &'a [f32],
 }
 

@@ -88,17 +88,17 @@ fn velocity_loss_and_gradients_match_the_reference() {
     let text = fx.tensor("input.text");
     let mask: Vec<bool> = fx.tensor("input.mask").iter().map(|&m| m > 0.5).collect();
     let per = fut.len() / batch;
-    let mut x_s = vec![0.0; fut.len()];
+    let mut x_sigma = vec![0.0; fut.len()];
     let mut target = vec![0.0; fut.len()];
     for b in 0..batch {
         let r = b * per..(b + 1) * per;
-        flow::interpolate(&fut[r.clone()], &eps[r.clone()], sigma[b], &mut x_s[r.clone()]);
+        flow::interpolate(&fut[r.clone()], &eps[r.clone()], sigma[b], &mut x_sigma[r.clone()]);
         flow::target(&fut[r.clone()], &eps[r.clone()], &mut target[r]);
     }
     let mut acts = MotionActs::default();
     let text_in = TextInputs { tokens: &text, mask: &mask, len: text_len };
     model.encode_text(store.values(), &text_in, batch, &mut acts);
-    model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: &x_s, sigma: &sigma }, &mut acts);
+    model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: &x_sigma, sigma: &sigma }, &mut acts);
     let dv = max_abs_diff(&acts.velocity, &fx.tensor("output.velocity"));
     println!("velocity max |diff| = {dv:.2e}");
     assert!(dv < 1e-4, "velocity differs by {dv}");
@@ -136,9 +136,9 @@ fn four_step_sample_matches_the_reference() {
     let mut x = fx.tensor("sample.noise");
     let mut acts = MotionActs::default();
     model.encode_text(store.values(), &TextInputs { tokens: &text, mask: &mask, len: text_len }, batch, &mut acts);
-    flow::sample_euler(&mut x, 4, |x_s, s, v| {
-        let sigma = vec![s; batch];
-        model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: x_s, sigma: &sigma }, &mut acts);
+    flow::sample_euler(&mut x, 4, |x_sigma, sigma_i, v| {
+        let sigma = vec![sigma_i; batch];
+        model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: x_sigma, sigma: &sigma }, &mut acts);
         v.copy_from_slice(&acts.velocity);
     });
     let d = max_abs_diff(&x, &fx.tensor("output.sample"));

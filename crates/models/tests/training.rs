@@ -95,10 +95,10 @@ fn loss_falls_on_a_fixed_batch() {
     let mut eps = vec![0.0; x.future.len()];
     InitRng::new(5).normal(&mut eps, 1.0);
     let per = c.future * c.motion_dim;
-    let (mut x_s, mut target) = (vec![0.0; eps.len()], vec![0.0; eps.len()]);
+    let (mut x_sigma, mut target) = (vec![0.0; eps.len()], vec![0.0; eps.len()]);
     for i in 0..b {
         let r = i * per..(i + 1) * per;
-        flow::interpolate(&x.future[r.clone()], &eps[r.clone()], sigma[i], &mut x_s[r.clone()]);
+        flow::interpolate(&x.future[r.clone()], &eps[r.clone()], sigma[i], &mut x_sigma[r.clone()]);
         flow::target(&x.future[r.clone()], &eps[r.clone()], &mut target[r]);
     }
     let mut opt = AdamW::new(store.len(), 0.9, 0.95, 0.0);
@@ -106,7 +106,7 @@ fn loss_falls_on_a_fixed_batch() {
     let mut losses = vec![];
     for _ in 0..60 {
         model.encode_text(store.values(), &TextInputs { tokens: &x.text, mask: &x.mask, len: l }, b, &mut acts);
-        model.forward(store.values(), &MotionInputs { batch: b, history: &x.history, noisy_future: &x_s, sigma: &sigma }, &mut acts);
+        model.forward(store.values(), &MotionInputs { batch: b, history: &x.history, noisy_future: &x_sigma, sigma: &sigma }, &mut acts);
         let mut d = vec![0.0; target.len()];
         losses.push(flow::mse_with_grad(&acts.velocity, &target, &mut d));
         store.zero_grad();

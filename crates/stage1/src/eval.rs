@@ -195,9 +195,9 @@ pub fn sample_windows(
             InitRng::new(seed ^ ((c * batch + i) as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)).normal(xi, noise_scale);
         }
         model.encode_text(store.values(), &TextInputs { tokens: &tb.tokens, mask: &tb.mask, len: tb.len }, b, &mut acts);
-        flow::sample_euler(&mut x, steps, |x_s, s, v| {
-            let sigma = vec![s; b];
-            model.forward(store.values(), &MotionInputs { batch: b, history: &mb.history, noisy_future: x_s, sigma: &sigma }, &mut acts);
+        flow::sample_euler(&mut x, steps, |x_sigma, sigma_i, v| {
+            let sigma = vec![sigma_i; b];
+            model.forward(store.values(), &MotionInputs { batch: b, history: &mb.history, noisy_future: x_sigma, sigma: &sigma }, &mut acts);
             v.copy_from_slice(&acts.velocity);
         });
         for (i, &(seq, start)) in chunk.iter().enumerate() {

@@ -146,7 +146,7 @@ impl<'c> Trainer<'c> {
         })
     }
 
-    /// Draws the step's batch, noise and times; returns (x_s, target, sigma).
+    /// Draws the step's batch, noise and times; returns (x_sigma, target, sigma).
     fn prepare(&mut self, rng: &mut InitRng) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
         let b = self.config.train.batch;
         for i in 0..b {
@@ -160,20 +160,20 @@ impl<'c> Trainer<'c> {
         let sigma: Vec<f32> = (0..b).map(|_| flow::shift_time(rng.unit(), self.config.train.time_shift)).collect();
         let mut eps = vec![0.0f32; b * per];
         rng.normal(&mut eps, 1.0);
-        let (mut x_s, mut target) = (vec![0.0f32; b * per], vec![0.0f32; b * per]);
+        let (mut x_sigma, mut target) = (vec![0.0f32; b * per], vec![0.0f32; b * per]);
         for i in 0..b {
             let r = i * per..(i + 1) * per;
-            flow::interpolate(&self.batch.future[r.clone()], &eps[r.clone()], sigma[i], &mut x_s[r.clone()]);
+            flow::interpolate(&self.batch.future[r.clone()], &eps[r.clone()], sigma[i], &mut x_sigma[r.clone()]);
             flow::target(&self.batch.future[r.clone()], &eps[r.clone()], &mut target[r]);
         }
-        (x_s, target, sigma)
+        (x_sigma, target, sigma)
     }
 
     /// Loss, and gradients into the store when `backward`.
-    fn loss(&mut self, x_s: &[f32], target: &[f32], sigma: &[f32], b: usize, backward: bool, history: &[f32], text: &TextBatch) -> f32 {
+    fn loss(&mut self, x_sigma: &[f32], target: &[f32], sigma: &[f32], b: usize, backward: bool, history: &[f32], text: &TextBatch) -> f32 {
         let p = self.store.values();
         self.model.encode_text(p, &TextInputs { tokens: &text.tokens, mask: &text.mask, len: text.len }, b, &mut self.acts);
-        self.model.forward(p, &MotionInputs { batch: b, history, noisy_future: x_s, sigma }, &mut self.acts);
+        self.model.forward(p, &MotionInputs { batch: b, history, noisy_future: x_sigma, sigma }, &mut self.acts);
         let mut d_vel = vec![0.0f32; target.len()];
         let loss = flow::mse_with_grad(&self.acts.velocity, target, &mut d_vel);
         if backward {
@@ -187,11 +187,11 @@ impl<'c> Trainer<'c> {
     /// One optimizer step.
     pub fn train_step(&mut self, started: Instant, steps_at_start: u64) -> Result<StepReport> {
         let mut rng = step_rng(self.config.train.seed, self.step);
-        let (x_s, target, sigma) = self.prepare(&mut rng);
+        let (x_sigma, target, sigma) = self.prepare(&mut rng);
         let b = self.config.train.batch;
         let history = std::mem::take(&mut self.batch.history);
         let text = std::mem::take(&mut self.text_batch);
-        let loss = self.loss(&x_s, &target, &sigma, b, true, &history, &text);
+        let loss = self.loss(&x_sigma, &target, &sigma, b, true, &history, &text);
         self.batch.history = history;
         self.text_batch = text;
         if !loss.is_finite() {
@@ -225,13 +225,13 @@ impl<'c> Trainer<'c> {
             let sigma: Vec<f32> = (0..b).map(|i| (i as f32 + 0.5) / b as f32).collect();
             let mut eps = vec![0.0f32; b * per];
             rng.normal(&mut eps, 1.0);
-            let (mut x_s, mut target) = (vec![0.0f32; b * per], vec![0.0f32; b * per]);
+            let (mut x_sigma, mut target) = (vec![0.0f32; b * per], vec![0.0f32; b * per]);
             for i in 0..b {
                 let r = i * per..(i + 1) * per;
-                flow::interpolate(&mb.future[r.clone()], &eps[r.clone()], sigma[i], &mut x_s[r.clone()]);
+                flow::interpolate(&mb.future[r.clone()], &eps[r.clone()], sigma[i], &mut x_sigma[r.clone()]);
                 flow::target(&mb.future[r.clone()], &eps[r.clone()], &mut target[r]);
             }
-            total += self.loss(&x_s, &target, &sigma, b, false, &mb.history, &tb) as f64 * b as f64;
+            total += self.loss(&x_sigma, &target, &sigma, b, false, &mb.history, &tb) as f64 * b as f64;
             count += b;
         }
         // The training batch's buffers were replaced by held-out sizes; restore on next step.
