@@ -12,7 +12,7 @@ use wbwam_motion::skeleton::POSE_DIM;
 use wbwam_motion::CanonicalMotion;
 use wbwam_robot::builtin::RobotSpec;
 use wbwam_robot::humanoid::{canonical_joint_name, read_joint_npz, read_unitree_csv, JointStateMotion};
-use wbwam_robot::lerobot::read_lerobot_episode;
+use wbwam_robot::lerobot_motion::read_lerobot_episode;
 use wbwam_robot::retarget::canonical_root_from_robot;
 
 /// The `wbwam adapter` subcommands.

@@ -18,7 +18,8 @@ use wbwam_motion::{Quat, CANONICAL_FPS};
 use wbwam_robot::builtin::RobotSpec;
 use wbwam_robot::gmr::IkConfig;
 use wbwam_robot::humanoid::{read_joint_npz, read_unitree_csv, HumanoidError, JointStateMotion};
-use wbwam_robot::lerobot::{list_lerobot_episodes, read_lerobot_episode, read_lerobot_info};
+use wbwam_lerobot::{list_lerobot_episodes, read_lerobot_info};
+use wbwam_robot::lerobot_motion::read_lerobot_episode;
 use wbwam_robot::retarget::canonical_root_from_robot;
 
 use crate::config::{Format, JointLayout, SourceConfig};

@@ -85,32 +85,9 @@ pub enum HumanoidError {
     /// An npz array is missing, misshaped, of the wrong dtype or has invalid values.
     #[error(transparent)]
     Npz(#[from] NpzError),
-    /// A parquet file could not be read as a LeRobot episode.
-    #[error("{}: {reason}", .path.display())]
-    Parquet {
-        /// The parquet file.
-        path: PathBuf,
-        /// What the parquet reader reported, or what was wrong with the column.
-        reason: String,
-    },
-    /// Dataset metadata (LeRobot `meta/info.json`) is missing a field or has a bad value.
-    #[error("{}: {reason}", .path.display())]
-    Metadata {
-        /// The metadata file.
-        path: PathBuf,
-        /// What was wrong.
-        reason: String,
-    },
-    /// A LeRobot episode is not on disk (datasets are often copied partially).
-    #[error("{}: episode {episode} is not on disk (episodes on disk: {on_disk:?})", .path.display())]
-    EpisodeNotFound {
-        /// Where the episode's parquet file would be.
-        path: PathBuf,
-        /// The episode asked for.
-        episode: usize,
-        /// The episodes whose files are present.
-        on_disk: Vec<usize>,
-    },
+    /// A LeRobot dataset could not be read (its `info.json`, listing or episode file).
+    #[error(transparent)]
+    Lerobot(#[from] wbwam_lerobot::LerobotReadError),
     /// The motion's arrays disagree with each other (lengths, frame rate, duplicate names).
     #[error("{}: {reason}", shown(.path))]
     Invalid {

@@ -23,7 +23,8 @@ use wbwam_robot::retarget::{human_from_bvh, human_from_canonical, LimitSet, Reta
 use wbwam_robot::humanoid::{
     canonical_joint_name, read_joint_npz, read_unitree_csv, write_joint_npz, write_unitree_csv,
 };
-use wbwam_robot::lerobot::{list_lerobot_episodes, read_lerobot_episode, read_lerobot_info};
+use wbwam_lerobot::{list_lerobot_episodes, read_lerobot_info, LerobotReadError};
+use wbwam_robot::lerobot_motion::read_lerobot_episode;
 use wbwam_robot::{HumanoidError, JointStateMotion, RobotModel};
 
 /// `shared/data/humanoid`, or `None` (with the reason printed) when this checkout has no shared data.
@@ -195,7 +196,7 @@ fn lerobot_sample_reads_names_and_values() {
     }
     // An episode info.json knows but the copy lacks is an error naming the file and what is there.
     let err = read_lerobot_episode(&root, 1).unwrap_err();
-    assert!(matches!(&err, HumanoidError::EpisodeNotFound { episode: 1, on_disk, .. } if on_disk == &[0]), "{err}");
+    assert!(matches!(&err, HumanoidError::Lerobot(LerobotReadError::EpisodeNotFound { episode: 1, on_disk, .. }) if on_disk == &[0]), "{err}");
     assert!(err.to_string().contains("episode_000001.parquet"), "{err}");
 }
 
@@ -247,50 +248,7 @@ fn lerobot_partial_copy_lists_and_reads_what_is_on_disk() {
     let original = read_lerobot_episode(&sample, 0).unwrap();
     assert_eq!((&copy.dof_pos, &copy.joint_names), (&original.dof_pos, &original.joint_names));
     let err = read_lerobot_episode(root, 0).unwrap_err();
-    assert!(matches!(&err, HumanoidError::EpisodeNotFound { on_disk, .. } if on_disk == &[3]), "{err}");
-}
-
-/// `observation.state.names` in flat, nested and dict form give the same names; bad forms are
-/// errors naming info.json.
-#[test]
-fn lerobot_info_accepts_flat_nested_and_dict_names() {
-    let dir = tempfile::tempdir().unwrap();
-    let write_info = |names: Value, shape: u64| {
-        let info = serde_json::json!({
-            "codebase_version": "v2.1",
-            "fps": 50,
-            "chunks_size": 1000,
-            "data_path": "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
-            "features": {"observation.state": {"dtype": "float32", "shape": [shape], "names": names}},
-        });
-        fs::create_dir_all(dir.path().join("meta")).unwrap();
-        fs::write(dir.path().join("meta/info.json"), info.to_string()).unwrap();
-        read_lerobot_info(dir.path())
-    };
-    let names = ["kWaistYaw", "kLeftKnee"];
-    let forms = [
-        serde_json::json!(names),
-        serde_json::json!([names]),
-        serde_json::json!([["kWaistYaw"], ["kLeftKnee"]]),
-        serde_json::json!({"motors": names}),
-    ];
-    for form in forms {
-        let info = write_info(form.clone(), 2).unwrap_or_else(|e| panic!("{form}: {e}"));
-        assert_eq!(info.state_names, names, "{form}");
-        assert_eq!(info.fps, 50.0);
-        assert_eq!(info.episode_path(1234).unwrap(), dir.path().join("data/chunk-001/episode_001234.parquet"));
-    }
-    for (bad, shape, needle) in [
-        (serde_json::json!({"a": names, "b": names}), 2, "exactly one key"),
-        (serde_json::json!(names), 3, "disagrees"),
-        (serde_json::json!([1, 2]), 2, "neither a name"),
-        (Value::Null, 2, "not a list of names"),
-    ] {
-        let err = write_info(bad.clone(), shape).unwrap_err();
-        let msg = err.to_string();
-        assert!(matches!(err, HumanoidError::Metadata { .. }), "{bad}: {msg}");
-        assert!(msg.contains("info.json") && msg.contains(needle), "{bad}: {msg}");
-    }
+    assert!(matches!(&err, HumanoidError::Lerobot(LerobotReadError::EpisodeNotFound { on_disk, .. }) if on_disk == &[3]), "{err}");
 }
 
 /// A motion of `t` frames, `d` joints named `j<i>_joint`, random values; with or without a root.

@@ -20,7 +20,7 @@ use std::time::Instant;
 
 use serde_json::{json, Map};
 use thiserror::Error;
-use wbwam_robot::lerobot::{read_lerobot_columns, read_lerobot_info, DatasetSpec, DatasetWriter, EpisodeRecord, FeatureSpec, ImageStats, VideoFile};
+use wbwam_lerobot::{read_lerobot_columns, read_lerobot_info, DatasetSpec, DatasetWriter, EpisodeRecord, FeatureSpec, ImageStats, VideoFile};
 use wbwam_video::{Mp4Writer, VideoConfig};
 
 use crate::action::{ACTION_DIM, NAMES};
@@ -66,10 +66,10 @@ pub enum DemoError {
     },
     /// Writing the dataset failed.
     #[error(transparent)]
-    Dataset(#[from] wbwam_robot::lerobot::LerobotWriteError),
+    Dataset(#[from] wbwam_lerobot::LerobotWriteError),
     /// Reading the dataset failed.
     #[error(transparent)]
-    Read(#[from] wbwam_robot::humanoid::HumanoidError),
+    Read(#[from] wbwam_lerobot::LerobotReadError),
     /// The dataset's episodes do not fit the task or the action interface.
     #[error("{path}: {reason}")]
     Mismatch {
@@ -301,7 +301,7 @@ pub fn read_actions(root: &Path, task: TaskKind) -> Result<Vec<Vec<[f64; ACTION_
         }
     }
     let mut out = Vec::new();
-    for ep in wbwam_robot::lerobot::list_lerobot_episodes(root)? {
+    for ep in wbwam_lerobot::list_lerobot_episodes(root)? {
         let path = info.episode_path(ep)?;
         let cols = read_lerobot_columns(&path)?;
         let Some((dim, values)) = cols.float32.get("action") else {

@@ -5,7 +5,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use wbwam_robot::lerobot::read_lerobot_info;
+use wbwam_lerobot::read_lerobot_info;
 
 use wbwam_sim::demos::{generate, read_actions};
 use wbwam_sim::env::{Env, ObsMode};
@@ -53,8 +53,8 @@ fn demonstrations_are_deterministic_replayable_and_readable_without_wbwam() {
     }
     // The humanoid reader of the corpus accepts the dataset: the state is named by the model's joints.
     let g1 = wbwam_robot::builtin::model_by_name("g1-hw").unwrap().unwrap();
-    let motion = wbwam_robot::lerobot::read_lerobot_episode(&a, 0).unwrap().select(&g1.joint_names()).unwrap();
-    let columns = wbwam_robot::lerobot::read_lerobot_columns(info.episode_path(0).unwrap()).unwrap();
+    let motion = wbwam_robot::lerobot_motion::read_lerobot_episode(&a, 0).unwrap().select(&g1.joint_names()).unwrap();
+    let columns = wbwam_lerobot::read_lerobot_columns(info.episode_path(0).unwrap()).unwrap();
     let (dim, state) = &columns.float32["observation.state"];
     assert_eq!(*dim, 36);
     assert_eq!(motion.frames(), columns.rows);

@@ -39,8 +39,8 @@ use serde::ser::{SerializeMap, Serializer};
 use serde::Serialize;
 use serde_json::{json, Map, Value};
 
-use super::arrow_schema::{encode_arrow_schema, ArrowColumn};
-use super::STATE_COLUMN;
+use crate::arrow_schema::{encode_arrow_schema, ArrowColumn};
+use crate::STATE_COLUMN;
 
 /// The parquet column holding the commanded action.
 pub const ACTION_COLUMN: &str = "action";

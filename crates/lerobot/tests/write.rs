@@ -13,8 +13,8 @@ use std::process::Command;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
-use wbwam_robot::lerobot::{
-    image_stats_sample_indices, list_lerobot_episodes, read_lerobot_columns, read_lerobot_episode, read_lerobot_info,
+use wbwam_lerobot::{
+    image_stats_sample_indices, list_lerobot_episodes, read_lerobot_columns, read_lerobot_info, read_lerobot_state,
     DatasetSpec, DatasetWriter, EpisodeRecord, FeatureKind, FeatureSpec, ImageStats, LerobotWriteError, VideoFile,
 };
 
@@ -209,11 +209,11 @@ fn round_trip_three_episodes_reads_back_bit_equal() {
         assert_eq!(cols.int64["task_index"], vec![g.task_index; g.frames]);
         first_index += frames;
 
-        // The joint-state reader sees the 36 state values as columns, in order.
-        let motion = read_lerobot_episode(&root, e).unwrap();
-        assert_eq!((motion.frames(), motion.dof(), motion.fps), (g.frames, 36, 30.0));
+        // The state reader sees the 36 state values of every frame, in order.
+        let state = read_lerobot_state(&root, e).unwrap();
+        assert_eq!((state.path.as_path(), state.info.state_names.len(), state.info.fps), (path.as_path(), 36, 30.0));
         let want: Vec<f64> = g.columns[STATE].iter().map(|&v| f64::from(v)).collect();
-        assert_eq!(motion.dof_pos, want);
+        assert_eq!(state.values, want);
 
         let video = root.join(format!("videos/chunk-000/{EGO}/episode_{e:06}.mp4"));
         assert_eq!(fs::read(&video).unwrap(), g.video, "{}", video.display());

@@ -11,7 +11,7 @@ use flatbuffers::{FlatBufferBuilder, TableFinishedWIPOffset, WIPOffset};
 
 /// The Arrow type of one top-level column.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub(super) enum ArrowColumn {
+pub(crate) enum ArrowColumn {
     /// `fixed_size_list<item: float>[n]`.
     FixedSizeListF32(usize),
     /// `float` (float32).
@@ -61,7 +61,7 @@ fn field(fbb: &mut FlatBufferBuilder, name: &str, type_type: u8, type_table: Tab
 
 /// The base64 `ARROW:schema` value for `columns` (name, type) in order, with `metadata` as the
 /// schema's custom key-value metadata (pyarrow repeats the file's `huggingface` entry there).
-pub(super) fn encode_arrow_schema(columns: &[(&str, ArrowColumn)], metadata: &[(&str, &str)]) -> String {
+pub(crate) fn encode_arrow_schema(columns: &[(&str, ArrowColumn)], metadata: &[(&str, &str)]) -> String {
     let mut fbb = FlatBufferBuilder::new();
     let mut fields = Vec::with_capacity(columns.len());
     for &(name, column) in columns {

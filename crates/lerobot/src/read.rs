@@ -1,0 +1,213 @@
+//! Reading LeRobot v2.1 episode files: the `observation.state` column of an episode, and every
+//! float32/int64 column of an episode file, as plain arrays.
+//!
+//! Parquet is read with the `parquet` crate's row (record) API, without Arrow.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use parquet::errors::ParquetError;
+use parquet::basic::{ConvertedType, LogicalType, Repetition, Type as PhysicalType};
+use parquet::file::reader::{FileReader, SerializedFileReader};
+use parquet::record::Field;
+use parquet::schema::types::Type;
+
+use crate::error::LerobotReadError;
+use crate::info::{list_lerobot_episodes, read_lerobot_info, LeRobotInfo, STATE_COLUMN};
+
+/// The `observation.state` of one episode, as [`read_lerobot_state`] reads it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LeRobotState {
+    /// The dataset's `meta/info.json`; `info.state_names` names the values of a frame.
+    pub info: LeRobotInfo,
+    /// The episode's parquet file.
+    pub path: PathBuf,
+    /// Every row's state, in file order (frame order where the file has `frame_index`): rows x
+    /// `info.state_names.len()` values, row-major, widened from float32 to f64.
+    pub values: Vec<f64>,
+}
+
+/// Reads the `observation.state` column of episode `episode` of the LeRobot dataset at `root`.
+///
+/// Every row must hold one value per state name of `info.json`, finite; when the file has a
+/// `frame_index` column the rows must be in frame order. Errors name the parquet file (or
+/// `info.json`); a missing episode lists the episodes on disk.
+pub fn read_lerobot_state(root: impl AsRef<Path>, episode: usize) -> Result<LeRobotState, LerobotReadError> {
+    let root = root.as_ref();
+    let info = read_lerobot_info(root)?;
+    let path = info.episode_path(episode)?;
+    if !path.is_file() {
+        // The listing is only there to make the error useful; failing to list does not change it.
+        let on_disk = list_lerobot_episodes(root).unwrap_or_default();
+        return Err(LerobotReadError::EpisodeNotFound { path, episode, on_disk });
+    }
+    let values = read_state_column(&path, info.state_names.len())?;
+    Ok(LeRobotState { info, path, values })
+}
+
+/// A [`ParquetError`] on `path` as a [`LerobotReadError::Parquet`].
+fn parquet_err(path: &Path) -> impl FnOnce(ParquetError) -> LerobotReadError + '_ {
+    move |source| LerobotReadError::Parquet { path: path.to_path_buf(), source }
+}
+
+/// Opens the parquet file `path` (its footer read and checked).
+fn open_parquet(path: &Path) -> Result<SerializedFileReader<File>, LerobotReadError> {
+    let file = File::open(path).map_err(|source| LerobotReadError::Io { path: path.to_path_buf(), source })?;
+    SerializedFileReader::new(file).map_err(parquet_err(path))
+}
+
+/// The `observation.state` lists of every row of `path`, concatenated (rows x `width`), as f64.
+fn read_state_column(path: &Path, width: usize) -> Result<Vec<f64>, LerobotReadError> {
+    let err = |reason: String| LerobotReadError::Column { path: path.to_path_buf(), reason };
+    let reader = open_parquet(path)?;
+    let metadata = reader.metadata().file_metadata();
+    let schema = metadata.schema();
+    let field = |name: &str| schema.get_fields().iter().find(|f| f.name() == name).cloned();
+    let state = field(STATE_COLUMN).ok_or_else(|| {
+        let columns: Vec<&str> = schema.get_fields().iter().map(|f| f.name()).collect();
+        err(format!("no column `{STATE_COLUMN}` (columns: {columns:?})"))
+    })?;
+    // Only the columns used are decoded; `frame_index` checks the row order where present.
+    let mut columns = vec![state];
+    columns.extend(field("frame_index"));
+    let projection =
+        Type::group_type_builder(schema.name()).with_fields(columns).build().map_err(parquet_err(path))?;
+    let rows = usize::try_from(metadata.num_rows()).unwrap_or(0);
+    let mut values = Vec::with_capacity(rows * width);
+    let iter = reader.get_row_iter(Some(projection)).map_err(parquet_err(path))?;
+    for (t, row) in iter.enumerate() {
+        let row = row.map_err(|source| LerobotReadError::ParquetRow { path: path.to_path_buf(), row: t, source })?;
+        for (name, value) in row.get_column_iter() {
+            match (name.as_str(), value) {
+                (STATE_COLUMN, Field::ListInternal(list)) => {
+                    if list.len() != width {
+                        return Err(err(format!("row {t}: {} state values, info.json names {width}", list.len())));
+                    }
+                    for (k, v) in list.elements().iter().enumerate() {
+                        let v = match v {
+                            Field::Float(v) => f64::from(*v),
+                            Field::Double(v) => *v,
+                            other => return Err(err(format!("row {t}, value {k}: {other} is not a float"))),
+                        };
+                        if !v.is_finite() {
+                            return Err(err(format!("row {t}, value {k}: {v} is not finite")));
+                        }
+                        values.push(v);
+                    }
+                }
+                (STATE_COLUMN, other) => return Err(err(format!("row {t}: `{STATE_COLUMN}` is {other}, not a list"))),
+                ("frame_index", Field::Long(i)) if usize::try_from(*i).ok() == Some(t) => {}
+                ("frame_index", other) => {
+                    return Err(err(format!("row {t} has frame_index {other}: rows are not in frame order")))
+                }
+                _ => {}
+            }
+        }
+    }
+    Ok(values)
+}
+
+/// Every float32 and int64 column of one LeRobot episode parquet file, decoded.
+///
+/// A `fixed_size_list<float32>` column (a vector feature such as `observation.state`) is a `(dim,
+/// values)` pair with `values` row-major, rows x dim; a scalar float32 column (`timestamp`) has
+/// dim 1. Columns of other types (strings, booleans, doubles) are named in `other`, not decoded.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LeRobotColumns {
+    /// Rows in the file: the episode's frames.
+    pub rows: usize,
+    /// float32 columns by name: `(dim, rows * dim values)`, bit for bit as stored.
+    pub float32: BTreeMap<String, (usize, Vec<f32>)>,
+    /// int64 columns by name (`frame_index`, `episode_index`, `index`, `task_index`), one per row.
+    pub int64: BTreeMap<String, Vec<i64>>,
+    /// Top-level columns of any other type, in file order.
+    pub other: Vec<String>,
+}
+
+/// How [`read_lerobot_columns`] decodes a top-level parquet column.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum ColumnKind {
+    /// A three-level LIST of float leaves (what pyarrow writes for `fixed_size_list<float32>`).
+    FloatList,
+    /// A float32 leaf.
+    Float,
+    /// An int64 leaf.
+    Int64,
+}
+
+/// The kind of a top-level column, or `None` when it is not one [`read_lerobot_columns`] decodes.
+fn column_kind(field: &Type) -> Option<ColumnKind> {
+    if field.is_primitive() {
+        return match field.get_physical_type() {
+            PhysicalType::FLOAT => Some(ColumnKind::Float),
+            PhysicalType::INT64 => Some(ColumnKind::Int64),
+            _ => None,
+        };
+    }
+    let info = field.get_basic_info();
+    let is_list = info.converted_type() == ConvertedType::LIST || info.logical_type_ref() == Some(&LogicalType::List);
+    // LIST annotation > one repeated group > one float leaf (parquet's three-level list layout);
+    // the legacy two-level form (a repeated leaf) is not what pyarrow writes and is not decoded.
+    let [list] = field.get_fields() else { return None };
+    let list_info = list.get_basic_info();
+    if !(is_list && list.is_group() && list_info.has_repetition() && list_info.repetition() == Repetition::REPEATED) {
+        return None;
+    }
+    let [element] = list.get_fields() else { return None };
+    (element.is_primitive() && element.get_physical_type() == PhysicalType::FLOAT).then_some(ColumnKind::FloatList)
+}
+
+/// Reads every float32 (scalar or list) and int64 column of the LeRobot episode file `path`.
+///
+/// Each list column must have the same length in every row (its dim); null values are errors, as
+/// LeRobot never writes them. Errors name the file, the column and the row.
+pub fn read_lerobot_columns(path: impl AsRef<Path>) -> Result<LeRobotColumns, LerobotReadError> {
+    let path = path.as_ref();
+    let err = |reason: String| LerobotReadError::Column { path: path.to_path_buf(), reason };
+    let reader = open_parquet(path)?;
+    let metadata = reader.metadata().file_metadata();
+    let schema = metadata.schema();
+    let mut out = LeRobotColumns { rows: usize::try_from(metadata.num_rows()).unwrap_or(0), ..Default::default() };
+    let mut kinds = BTreeMap::new();
+    let mut decoded: Vec<Arc<Type>> = Vec::new();
+    for field in schema.get_fields() {
+        match column_kind(field) {
+            Some(kind) => {
+                kinds.insert(field.name().to_owned(), kind);
+                decoded.push(field.clone());
+            }
+            None => out.other.push(field.name().to_owned()),
+        }
+    }
+    let projection =
+        Type::group_type_builder(schema.name()).with_fields(decoded).build().map_err(parquet_err(path))?;
+    let iter = reader.get_row_iter(Some(projection)).map_err(parquet_err(path))?;
+    for (t, row) in iter.enumerate() {
+        let row = row.map_err(|source| LerobotReadError::ParquetRow { path: path.to_path_buf(), row: t, source })?;
+        for (name, value) in row.get_column_iter() {
+            let bad = |what: &dyn std::fmt::Display| err(format!("row {t}, column `{name}`: {what}"));
+            match (kinds.get(name), value) {
+                (Some(ColumnKind::FloatList), Field::ListInternal(list)) => {
+                    let (dim, values) = out.float32.entry(name.clone()).or_insert((list.len(), Vec::new()));
+                    if list.len() != *dim {
+                        return Err(bad(&format!("{} values, earlier rows have {dim}", list.len())));
+                    }
+                    for (k, v) in list.elements().iter().enumerate() {
+                        match v {
+                            Field::Float(v) => values.push(*v),
+                            other => return Err(bad(&format!("value {k} is {other}, not a float32"))),
+                        }
+                    }
+                }
+                (Some(ColumnKind::Float), Field::Float(v)) => {
+                    out.float32.entry(name.clone()).or_insert((1, Vec::new())).1.push(*v)
+                }
+                (Some(ColumnKind::Int64), Field::Long(v)) => out.int64.entry(name.clone()).or_default().push(*v),
+                (_, other) => return Err(bad(other)),
+            }
+        }
+    }
+    Ok(out)
+}
