@@ -1,7 +1,7 @@
-//! The errors of reading a LeRobot dataset; every variant names the file concerned.
+//! The errors of reading and of writing a LeRobot dataset; every variant names the path concerned.
 
 use std::io;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use parquet::errors::ParquetError;
 
@@ -110,4 +110,100 @@ pub enum TemplateError {
         /// The template.
         template: String,
     },
+}
+
+/// What went wrong writing a LeRobot dataset; every variant names the path concerned.
+#[derive(Debug, thiserror::Error)]
+pub enum LerobotWriteError {
+    /// Creating, writing, moving or removing a file or directory failed.
+    #[error("{}: {source}", .path.display())]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: io::Error,
+    },
+    /// The [`DatasetSpec`](crate::DatasetSpec) cannot describe a LeRobot dataset.
+    #[error("{}: bad dataset spec: {reason}", .path.display())]
+    Spec {
+        /// The dataset root.
+        path: PathBuf,
+        /// What was wrong.
+        reason: String,
+    },
+    /// The dataset root holds something that is only replaced deliberately (`overwrite`), or never.
+    #[error("{}: {reason}", .path.display())]
+    Exists {
+        /// The dataset root.
+        path: PathBuf,
+        /// What is there.
+        reason: String,
+    },
+    /// A float32 feature's column does not hold `frames x dim` values.
+    #[error(
+        "{}: episode {episode}: feature `{feature}` has {got} values, expected {expected} ({frames} frames x {dim})",
+        .path.display()
+    )]
+    ColumnLength {
+        /// The dataset root.
+        path: PathBuf,
+        /// The episode index it would have had.
+        episode: usize,
+        /// The feature key.
+        feature: String,
+        /// `frames * dim`.
+        expected: usize,
+        /// Values given.
+        got: usize,
+        /// The episode's frames.
+        frames: usize,
+        /// The feature's dim.
+        dim: usize,
+    },
+    /// An episode is unusable otherwise: a missing or unknown feature, a non-finite value, a missing
+    /// video file, empty image stats, no frames, no task, a clashing extra field.
+    #[error("{}: episode {episode}: {reason}", .path.display())]
+    Episode {
+        /// The dataset root.
+        path: PathBuf,
+        /// The episode index it would have had.
+        episode: usize,
+        /// What was wrong.
+        reason: String,
+    },
+    /// An RGB frame given to [`ImageStats::push_rgb`](crate::ImageStats::push_rgb) has the wrong byte count or size.
+    #[error("RGB frame for image stats: {reason}")]
+    Frame {
+        /// What was wrong.
+        reason: String,
+    },
+    /// The parquet writer failed.
+    #[error("{}: parquet: {reason}", .path.display())]
+    Parquet {
+        /// The episode file.
+        path: PathBuf,
+        /// What the parquet crate reported.
+        reason: String,
+    },
+    /// A metadata record could not be serialized as JSON.
+    #[error("{}: {source}", .path.display())]
+    Json {
+        /// The metadata file.
+        path: PathBuf,
+        /// The serializer's error.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// [`DatasetWriter::finish`](crate::DatasetWriter::finish) was called before any episode was added.
+    #[error("{}: no episodes were added; an empty dataset is not written", .path.display())]
+    Empty {
+        /// The dataset root.
+        path: PathBuf,
+    },
+}
+
+/// An [`io::Error`] on `path` as a [`LerobotWriteError::Io`].
+pub(crate) fn io_err(path: &Path) -> impl FnOnce(io::Error) -> LerobotWriteError + '_ {
+    move |source| LerobotWriteError::Io { path: path.to_path_buf(), source }
 }

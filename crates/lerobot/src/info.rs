@@ -153,7 +153,10 @@ fn fill_template(template: &str, chunk: usize, episode: usize) -> Result<String,
                 .strip_prefix('0')
                 .and_then(|w| w.strip_suffix('d'))
                 .and_then(|w| w.parse::<usize>().ok())
-                .ok_or_else(|| TemplateError::UnsupportedFormat { spec: spec.to_owned(), template: template.to_owned() })?,
+                .ok_or_else(|| TemplateError::UnsupportedFormat {
+                    spec: spec.to_owned(),
+                    template: template.to_owned(),
+                })?,
         };
         out.push_str(&format!("{value:0width$}"));
         rest = &rest[close + 1..];

@@ -18,13 +18,16 @@
 mod arrow_schema;
 mod error;
 mod info;
+mod meta;
+mod parquet_file;
 mod read;
-mod write;
+mod spec;
+mod stats;
+mod writer;
 
-pub use error::{LerobotReadError, TemplateError};
+pub use error::{LerobotReadError, LerobotWriteError, TemplateError};
 pub use info::{list_lerobot_episodes, read_lerobot_info, LeRobotInfo, STATE_COLUMN};
 pub use read::{read_lerobot_columns, read_lerobot_state, LeRobotColumns, LeRobotState};
-pub use write::{
-    image_stats_sample_indices, DatasetSpec, DatasetSummary, DatasetWriter, EpisodeRecord, FeatureKind, FeatureSpec,
-    ImageStats, ImageStatsSummary, LerobotWriteError, VideoFile, ACTION_COLUMN, CHUNKS_SIZE,
-};
+pub use spec::{DatasetSpec, EpisodeRecord, FeatureKind, FeatureSpec, VideoFile, ACTION_COLUMN, CHUNKS_SIZE};
+pub use stats::{image_stats_sample_indices, ImageStats, ImageStatsSummary};
+pub use writer::{DatasetSummary, DatasetWriter};

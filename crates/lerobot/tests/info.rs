@@ -74,11 +74,12 @@ fn bad_templates_and_bad_json_are_typed_errors_naming_info_json() {
         let err = write_info(template).episode_path(0).unwrap_err();
         let msg = err.to_string();
         let typed = match (&err, needle.split(' ').next()) {
-            (LerobotReadError::Template { source: TemplateError::Unclosed { .. }, .. }, Some("unclosed")) => true,
-            (LerobotReadError::Template { source: TemplateError::UnknownPlaceholder { .. }, .. }, Some("unknown")) => true,
-            (LerobotReadError::Template { source: TemplateError::UnsupportedFormat { .. }, .. }, Some("unsupported")) => {
-                true
-            }
+            (LerobotReadError::Template { source, .. }, Some(word)) => matches!(
+                (source, word),
+                (TemplateError::Unclosed { .. }, "unclosed")
+                    | (TemplateError::UnknownPlaceholder { .. }, "unknown")
+                    | (TemplateError::UnsupportedFormat { .. }, "unsupported")
+            ),
             _ => false,
         };
         assert!(typed, "{template}: {err:?}");
