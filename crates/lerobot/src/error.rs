@@ -4,6 +4,7 @@ use std::io;
 use std::path::{Path, PathBuf};
 
 use parquet::errors::ParquetError;
+use wbwam_atomic::AtomicError;
 
 /// What went wrong reading a LeRobot dataset (`meta/info.json`, the listing, an episode file).
 #[derive(Debug, thiserror::Error)]
@@ -115,7 +116,7 @@ pub enum TemplateError {
 /// What went wrong writing a LeRobot dataset; every variant names the path concerned.
 #[derive(Debug, thiserror::Error)]
 pub enum LerobotWriteError {
-    /// Creating, writing, moving or removing a file or directory failed.
+    /// Looking at the dataset root or creating a folder inside the dataset failed.
     #[error("{}: {source}", .path.display())]
     Io {
         /// The file or directory.
@@ -179,13 +180,18 @@ pub enum LerobotWriteError {
         reason: String,
     },
     /// The parquet writer failed.
-    #[error("{}: parquet: {reason}", .path.display())]
+    #[error("{}: parquet: {source}", .path.display())]
     Parquet {
-        /// The episode file.
+        /// The episode file (or, for the schema, the `data` folder).
         path: PathBuf,
         /// What the parquet crate reported.
-        reason: String,
+        #[source]
+        source: ParquetError,
     },
+    /// Writing a file of the dataset, moving a video in, or putting the finished dataset in place
+    /// failed (the atomic-write steps of `wbwam-atomic`).
+    #[error(transparent)]
+    Atomic(#[from] AtomicError),
     /// A metadata record could not be serialized as JSON.
     #[error("{}: {source}", .path.display())]
     Json {

@@ -36,9 +36,10 @@ pub(crate) struct EpisodeSchema {
 }
 
 impl EpisodeSchema {
-    /// The layout of the episode files of a dataset of `spec`.
-    pub(crate) fn new(spec: &DatasetSpec) -> Result<Self, ParquetError> {
-        let (schema, key_value) = parquet_schema(spec)?;
+    /// The layout of the episode files of a dataset of `spec`; `data` (the folder of the episode
+    /// files) names errors.
+    pub(crate) fn new(spec: &DatasetSpec, data: &Path) -> Result<Self, LerobotWriteError> {
+        let (schema, key_value) = parquet_schema(spec, data)?;
         Ok(Self { schema, key_value })
     }
 
@@ -56,13 +57,13 @@ impl EpisodeSchema {
         if let Some(parent) = path.parent() {
             fs::create_dir_all(parent).map_err(io_err(parent))?;
         }
-        let file = File::create(path).map_err(io_err(path))?;
+        let file = wbwam_atomic::create_in_partial(path)?;
         let props = WriterProperties::builder()
             .set_compression(Compression::SNAPPY)
             .set_key_value_metadata(Some(self.key_value.clone()))
             .build();
         let write = || -> Result<(), ParquetError> {
-            let mut writer = SerializedFileWriter::new(file, self.schema.clone(), Arc::new(props))?;
+            let mut writer = SerializedFileWriter::new(&file, self.schema.clone(), Arc::new(props))?;
             let mut group = writer.next_row_group()?;
             for feature in &spec.features {
                 if let FeatureKind::Float32 { dim } = feature.kind {
@@ -80,14 +81,16 @@ impl EpisodeSchema {
             writer.close()?;
             Ok(())
         };
-        write().map_err(|e| LerobotWriteError::Parquet { path: path.to_path_buf(), reason: e.to_string() })
+        write().map_err(|source| LerobotWriteError::Parquet { path: path.to_path_buf(), source })?;
+        // The folder is renamed into place whole; its files must be on disk before that rename.
+        file.sync_all().map_err(io_err(path))
     }
 }
 
 /// Writes the next leaf column of `group`: every value present (definition level at its maximum,
 /// LeRobot has no nulls), `rep` the repetition levels of a list column.
 fn write_column<T: DataType>(
-    group: &mut SerializedRowGroupWriter<'_, File>,
+    group: &mut SerializedRowGroupWriter<'_, &File>,
     values: &[T::T],
     rep: Option<&[i16]>,
 ) -> Result<(), ParquetError> {
@@ -102,7 +105,8 @@ fn write_column<T: DataType>(
 /// The parquet schema of an episode file and its key-value metadata (`huggingface`, `ARROW:schema`),
 /// laid out as pyarrow writes a LeRobot episode: every column optional, vectors as three-level
 /// LISTs (`list` / `element`) that the Arrow schema declares `fixed_size_list<float32>`.
-fn parquet_schema(spec: &DatasetSpec) -> Result<(TypePtr, Vec<KeyValue>), ParquetError> {
+fn parquet_schema(spec: &DatasetSpec, data: &Path) -> Result<(TypePtr, Vec<KeyValue>), LerobotWriteError> {
+    let pq = |source| LerobotWriteError::Parquet { path: data.to_path_buf(), source };
     let mut fields = Vec::new();
     let mut arrow = Vec::new();
     let mut hf = Vec::new();
@@ -113,14 +117,16 @@ fn parquet_schema(spec: &DatasetSpec) -> Result<(TypePtr, Vec<KeyValue>), Parque
         if let FeatureKind::Float32 { dim } = f.kind {
             let list = Type::group_type_builder("list")
                 .with_repetition(Repetition::REPEATED)
-                .with_fields(vec![leaf("element", PhysicalType::FLOAT)?])
-                .build()?;
+                .with_fields(vec![leaf("element", PhysicalType::FLOAT).map_err(pq)?])
+                .build()
+                .map_err(pq)?;
             let column = Type::group_type_builder(&f.key)
                 .with_repetition(Repetition::OPTIONAL)
                 .with_logical_type(Some(LogicalType::List))
                 .with_converted_type(ConvertedType::LIST)
                 .with_fields(vec![Arc::new(list)])
-                .build()?;
+                .build()
+                .map_err(pq)?;
             fields.push(Arc::new(column));
             arrow.push((f.key.as_str(), ArrowColumn::FixedSizeListF32(dim)));
             let value = json!({"feature": {"dtype": "float32", "_type": "Value"}, "length": dim, "_type": "Sequence"});
@@ -131,14 +137,14 @@ fn parquet_schema(spec: &DatasetSpec) -> Result<(TypePtr, Vec<KeyValue>), Parque
         std::iter::once(("timestamp", PhysicalType::FLOAT, ArrowColumn::Float32, "float32"))
             .chain(INDEX_COLUMNS.iter().map(|&n| (n, PhysicalType::INT64, ArrowColumn::Int64, "int64")))
     {
-        fields.push(leaf(name, physical)?);
+        fields.push(leaf(name, physical).map_err(pq)?);
         arrow.push((name, column));
         hf.push((name.to_owned(), json!({"dtype": dtype, "_type": "Value"})));
     }
-    let schema = Type::group_type_builder("schema").with_fields(fields).build()?;
+    let schema = Type::group_type_builder("schema").with_fields(fields).build().map_err(pq)?;
     // `datasets` reads its feature types back from this entry (videos are not columns, so absent).
     let hf = serde_json::to_string(&HfMetadata { info: HfInfo { features: Ordered(hf) } })
-        .map_err(|e| ParquetError::General(format!("huggingface metadata: {e}")))?;
+        .map_err(|source| LerobotWriteError::Json { path: data.to_path_buf(), source })?;
     let arrow_schema = encode_arrow_schema(&arrow, &[("huggingface", &hf)]);
     let key_value = vec![KeyValue::new("ARROW:schema".into(), arrow_schema), KeyValue::new("huggingface".into(), hf)];
     Ok((Arc::new(schema), key_value))

@@ -17,11 +17,12 @@
 //! `root` never holds a half-written dataset.
 
 use std::collections::BTreeMap;
-use std::fs::{self, File};
-use std::io::{self, Write};
+use std::fs;
+use std::io;
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
+use wbwam_atomic::{move_file, PartialDir};
 
 use crate::error::{io_err, LerobotWriteError};
 use crate::meta::{
@@ -72,7 +73,7 @@ pub struct DatasetWriter {
     /// Where the finished dataset goes.
     root: PathBuf,
     /// `root.partial`, where it is built.
-    partial: PathBuf,
+    partial: PartialDir,
     /// Replace an existing non-empty `root` at `finish`.
     overwrite: bool,
     /// The validated spec.
@@ -98,17 +99,17 @@ impl DatasetWriter {
     pub fn create(root: impl AsRef<Path>, spec: DatasetSpec, overwrite: bool) -> Result<Self, LerobotWriteError> {
         let root = root.as_ref().to_path_buf();
         validate_spec(&root, &spec)?;
-        let partial = sibling(&root, ".partial")?;
-        target_state(&root, overwrite)?;
-        if fs::symlink_metadata(&partial).is_ok() {
-            fs::remove_dir_all(&partial).map_err(io_err(&partial))?;
+        if root.file_name().is_none() {
+            let reason = "the dataset path has no final name to build beside".into();
+            return Err(LerobotWriteError::Spec { path: root, reason });
         }
+        check_target(&root, overwrite)?;
+        let partial = PartialDir::create(&root)?;
         for dir in ["meta", "data"] {
-            let dir = partial.join(dir);
+            let dir = partial.path().join(dir);
             fs::create_dir_all(&dir).map_err(io_err(&dir))?;
         }
-        let episode_schema = EpisodeSchema::new(&spec)
-            .map_err(|e| LerobotWriteError::Parquet { path: partial.join("data"), reason: e.to_string() })?;
+        let episode_schema = EpisodeSchema::new(&spec, &partial.path().join("data"))?;
         let norm = NORM_FEATURES
             .iter()
             .filter_map(|&(key, name)| {
@@ -136,7 +137,7 @@ impl DatasetWriter {
 
     /// The directory the dataset is being built in (`root.partial`).
     pub fn partial_dir(&self) -> &Path {
-        &self.partial
+        self.partial.path()
     }
 
     /// Writes one episode (parquet file, moved videos) and records its metadata; returns its index.
@@ -163,7 +164,7 @@ impl DatasetWriter {
         ];
 
         // The paths of the DATA_PATH and VIDEO_PATH templates in info.json.
-        let data = self.partial.join(format!("data/chunk-{chunk:03}/episode_{index:06}.parquet"));
+        let data = self.partial.path().join(format!("data/chunk-{chunk:03}/episode_{index:06}.parquet"));
         self.episode_schema.write(&data, &self.spec, &episode.columns, &timestamps, &index_columns)?;
 
         // Stats in LeRobot's order: the spec's features, then its own columns.
@@ -176,7 +177,7 @@ impl DatasetWriter {
                 }
                 FeatureKind::Video { .. } => {
                     let to =
-                        self.partial.join(format!("videos/chunk-{chunk:03}/{}/episode_{index:06}.mp4", feature.key));
+                        self.partial.path().join(format!("videos/chunk-{chunk:03}/{}/episode_{index:06}.mp4", feature.key));
                     move_file(&episode.videos[&feature.key].path, &to)?;
                     image_stats_entry(&image_stats[feature.key.as_str()])
                 }
@@ -191,11 +192,11 @@ impl DatasetWriter {
         }
 
         let stats_line = json_line(
-            &self.partial.join("meta/episodes_stats.jsonl"),
+            &self.partial.path().join("meta/episodes_stats.jsonl"),
             &EpisodeStatsLine { episode_index: index, stats: Ordered(stats) },
         )?;
         let episode_line = json_line(
-            &self.partial.join("meta/episodes.jsonl"),
+            &self.partial.path().join("meta/episodes.jsonl"),
             &EpisodeLine { episode_index: index, tasks: [&episode.task], length: frames, extra: &episode.extra },
         )?;
 
@@ -218,7 +219,7 @@ impl DatasetWriter {
         if episodes == 0 {
             return Err(LerobotWriteError::Empty { path: self.root });
         }
-        let meta = self.partial.join("meta");
+        let meta = self.partial.path().join("meta");
         let video_features = self.spec.features.iter().filter(|f| matches!(f.kind, FeatureKind::Video { .. })).count();
         let summary = DatasetSummary {
             root: self.root.clone(),
@@ -235,16 +236,17 @@ impl DatasetWriter {
             serde_json::Serializer::with_formatter(&mut text, serde_json::ser::PrettyFormatter::with_indent(b"    "));
         info.serialize(&mut ser).map_err(|source| LerobotWriteError::Json { path: path.clone(), source })?;
         text.push(b'\n');
-        write_atomic(&path, &text)?;
+        self.partial.write("meta/info.json", &text)?;
 
         let path = meta.join("tasks.jsonl");
         let mut lines = Vec::with_capacity(self.tasks.len());
         for (task_index, task) in self.tasks.iter().enumerate() {
             lines.push(json_line(&path, &TaskLine { task_index, task })?);
         }
-        write_atomic(&path, jsonl(&lines).as_bytes())?;
-        write_atomic(&meta.join("episodes.jsonl"), jsonl(&self.episode_lines).as_bytes())?;
-        write_atomic(&meta.join("episodes_stats.jsonl"), jsonl(&self.stats_lines).as_bytes())?;
+        // Files inside the folder being built: written and fsynced, the folder renamed whole.
+        self.partial.write("meta/tasks.jsonl", jsonl(&lines).as_bytes())?;
+        self.partial.write("meta/episodes.jsonl", jsonl(&self.episode_lines).as_bytes())?;
+        self.partial.write("meta/episodes_stats.jsonl", jsonl(&self.stats_lines).as_bytes())?;
 
         let path = meta.join("norm_stats.json");
         let norm = NormStatsFile {
@@ -253,9 +255,9 @@ impl DatasetWriter {
         let mut text = serde_json::to_vec_pretty(&norm)
             .map_err(|source| LerobotWriteError::Json { path: path.clone(), source })?;
         text.push(b'\n');
-        write_atomic(&path, &text)?;
+        self.partial.write("meta/norm_stats.json", &text)?;
 
-        install(&self.partial, &self.root, self.overwrite)?;
+        install(self.partial, &self.root, self.overwrite)?;
         Ok(summary)
     }
 
@@ -333,89 +335,30 @@ impl DatasetWriter {
 }
 
 
-/// `path` with `suffix` appended to its last component (`out/ds` -> `out/ds.partial`).
-fn sibling(path: &Path, suffix: &str) -> Result<PathBuf, LerobotWriteError> {
-    let name = path.file_name().ok_or_else(|| LerobotWriteError::Spec {
-        path: path.to_path_buf(),
-        reason: "the dataset path has no final name to build beside".into(),
-    })?;
-    let mut name = name.to_os_string();
-    name.push(suffix);
-    Ok(path.with_file_name(name))
-}
-
-/// What is at the dataset root now.
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum Target {
-    /// Nothing.
-    Absent,
-    /// An empty directory.
-    Empty,
-    /// A non-empty directory, allowed because `overwrite` is set.
-    Replace,
-}
-
-/// What is at `root`, or an error if it may not be replaced.
-fn target_state(root: &Path, overwrite: bool) -> Result<Target, LerobotWriteError> {
+/// Checks that `root` may become the dataset: nothing there, an empty directory, or (only with
+/// `overwrite`) a non-empty directory; anything else is an error.
+fn check_target(root: &Path, overwrite: bool) -> Result<(), LerobotWriteError> {
     let exists = |reason: &str| Err(LerobotWriteError::Exists { path: root.to_path_buf(), reason: reason.into() });
     match fs::symlink_metadata(root) {
-        Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(Target::Absent),
+        Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(()),
         Err(source) => Err(LerobotWriteError::Io { path: root.to_path_buf(), source }),
         Ok(meta) if !meta.is_dir() => exists("exists and is not a directory; it is never replaced"),
         Ok(_) => {
             let empty = fs::read_dir(root).map_err(io_err(root))?.next().is_none();
-            match (empty, overwrite) {
-                (true, _) => Ok(Target::Empty),
-                (false, true) => Ok(Target::Replace),
-                (false, false) => exists("is a non-empty directory; pass overwrite to replace it"),
+            if empty || overwrite {
+                Ok(())
+            } else {
+                exists("is a non-empty directory; pass overwrite to replace it")
             }
         }
     }
 }
 
-/// Renames the finished `partial` onto `root`. An old dataset is first renamed aside
-/// (`root.replaced`) and removed only once the new one is in place.
-fn install(partial: &Path, root: &Path, overwrite: bool) -> Result<(), LerobotWriteError> {
-    let rename = |from: &Path, to: &Path| fs::rename(from, to).map_err(io_err(from));
-    match target_state(root, overwrite)? {
-        Target::Absent => rename(partial, root),
-        Target::Empty => {
-            fs::remove_dir(root).map_err(io_err(root))?;
-            rename(partial, root)
-        }
-        Target::Replace => {
-            let old = sibling(root, ".replaced")?;
-            if fs::symlink_metadata(&old).is_ok() {
-                fs::remove_dir_all(&old).map_err(io_err(&old))?;
-            }
-            rename(root, &old)?;
-            rename(partial, root)?;
-            fs::remove_dir_all(&old).map_err(io_err(&old))
-        }
-    }
-}
-
-/// Moves `from` to `to` (creating `to`'s directory): a rename, or copy and remove when the two are
-/// on different filesystems (an encoder's temp directory).
-fn move_file(from: &Path, to: &Path) -> Result<(), LerobotWriteError> {
-    if let Some(parent) = to.parent() {
-        fs::create_dir_all(parent).map_err(io_err(parent))?;
-    }
-    match fs::rename(from, to) {
-        Ok(()) => Ok(()),
-        Err(e) if e.kind() == io::ErrorKind::CrossesDevices => {
-            fs::copy(from, to).map_err(io_err(to))?;
-            fs::remove_file(from).map_err(io_err(from))
-        }
-        Err(source) => Err(LerobotWriteError::Io { path: from.to_path_buf(), source }),
-    }
-}
-
-/// Writes `bytes` to `path` through a synced temporary sibling and a rename, so a reader sees the
-/// old file or the whole new one.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), LerobotWriteError> {
-    let tmp = sibling(path, ".tmp")?;
-    let mut file = File::create(&tmp).map_err(io_err(&tmp))?;
-    file.write_all(bytes).and_then(|()| file.sync_all()).map_err(io_err(&tmp))?;
-    fs::rename(&tmp, path).map_err(io_err(path))
+/// Puts the finished `partial` in place of `root`, checking `root` again (it may have changed since
+/// [`DatasetWriter::create`] looked): an old dataset (or empty directory) is set aside and removed
+/// only once the new one is in place ([`PartialDir::commit`]).
+fn install(partial: PartialDir, root: &Path, overwrite: bool) -> Result<(), LerobotWriteError> {
+    check_target(root, overwrite)?;
+    partial.commit()?;
+    Ok(())
 }
