@@ -14,7 +14,7 @@ use wbwam_motion::CANONICAL_FPS;
 use crate::agreement::{agreement, GroupAgreement};
 use crate::builtin::RobotSpec;
 use crate::humanoid::{read_joint_npz, read_unitree_csv, write_joint_npz, write_unitree_csv, HumanoidError, JointStateMotion};
-use crate::lerobot::read_lerobot_episode;
+use crate::lerobot_motion::read_lerobot_episode;
 use crate::retarget::{human_from_bvh, human_from_canonical, RetargetError, RetargetOptions, Retargeted, Retargeter};
 
 /// LAFAN1 BVH files store centimetres; the native path scales them to metres.

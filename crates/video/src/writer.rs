@@ -75,7 +75,8 @@ impl Mp4Writer {
     /// Starts a video at `path` (written to a temporary sibling until [`Mp4Writer::finish`]).
     pub fn create(path: &Path, config: VideoConfig) -> Result<Self, VideoError> {
         config.validate()?;
-        let (temp, file) = PendingFile::create(path)?;
+        let (temp, file) = PendingFile::create(path)
+            .map_err(|e| VideoError::Io { path: e.path, op: "create temporary video file".into(), source: e.source })?;
         let mp4_config = Mp4Config {
             major_brand: (*b"isom").into(),
             minor_version: 512,
