@@ -160,7 +160,8 @@ pub fn save_png(pixmap: &Pixmap, path: &Path) -> Result<(), VizError> {
     let bytes = pixmap
         .encode_png()
         .map_err(|e| VizError::Io { path: path.to_path_buf(), source: std::io::Error::other(e.to_string()) })?;
-    Ok(wbwam_atomic::write(path, &bytes)?)
+    // The error names the picture asked for, not the temporary file.
+    wbwam_atomic::write(path, &bytes).map_err(|e| VizError::Io { path: path.to_path_buf(), source: e.source })
 }
 
 /// Mix `rgb` towards white by `t` in 0..=1 (0 = unchanged, 1 = white).
