@@ -84,6 +84,16 @@ pub struct MadeQuality {
     pub min_sole_height_m: f64,
 }
 
+impl MadeQuality {
+    /// The figures in one line, for reports.
+    pub fn summary(&self) -> String {
+        format!(
+            "body position error {:.1} cm (frame-weighted); limit violations {}; lowest sole {:.3} m; {} frames lifted off the ground",
+            self.mean_position_error_cm, self.limit_violations, self.min_sole_height_m, self.lifted_frames
+        )
+    }
+}
+
 /// Splits [`pairs_from_corpus`]'s outcomes into the pair sequences (to store), their quality, and
 /// the sequences that could not be retargeted.
 pub fn collect(made: Vec<Made>) -> (Vec<PairSequence>, MadeQuality, Vec<Unretargetable>) {

@@ -120,6 +120,21 @@ pub struct ExternalCheck {
     pub own_retarget_deg: Option<f64>,
 }
 
+impl ExternalCheck {
+    /// The check as a text report: the headline, then MPJRE per joint.
+    pub fn report(&self) -> String {
+        let expressed = self.per_joint.iter().filter(|j| !j.2).count();
+        let mut s = format!("  MPJRE all 21 joints {:.2} deg; the {expressed} the robot expresses {:.2} deg\n", self.all_deg, self.expressed_deg);
+        if let Some(own) = self.own_retarget_deg {
+            s += &format!("  for comparison, G_e on wbwam's own retarget of the human clip: {own:.2} deg (all 21 joints)\n");
+        }
+        for (name, deg, lacking) in &self.per_joint {
+            s += &format!("  {:<15} {:>6.2}{}\n", name, deg, if *lacking { "  (robot lacks it)" } else { "" });
+        }
+        s
+    }
+}
+
 /// Runs the external check of `ck` on the robot clip `robot` against `human` (canonicalized at
 /// 30 fps, as the robot clip must be); `own` is wbwam's retarget of the same human file onto the
 /// checkpoint's robot, if any.

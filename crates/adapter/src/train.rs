@@ -98,6 +98,29 @@ pub struct TrainSummary {
     pub metrics: PathBuf,
 }
 
+impl TrainSummary {
+    /// The run in one line, for reports.
+    pub fn summary(&self) -> String {
+        format!(
+            "adapter: {} steps in {:.1} s ({} parameters), final loss {:.4}, held-out MPJRE {:.2} deg; checkpoint {}, metrics {}",
+            self.steps,
+            self.seconds,
+            self.parameters,
+            self.final_loss,
+            self.heldout.heldout_mpjre_deg,
+            self.checkpoint.display(),
+            self.metrics.display()
+        )
+    }
+}
+
+impl HeldoutReport {
+    /// The check in one line, for reports.
+    pub fn summary(&self) -> String {
+        format!("step {:>6}: held-out loss {:.4}, MPJRE {:.2} deg on {} frames", self.step, self.heldout_loss, self.heldout_mpjre_deg, self.frames)
+    }
+}
+
 /// The checkpoint directory of a run written to `out`.
 pub fn checkpoint_dir(out: &Path) -> PathBuf {
     out.join("checkpoint")

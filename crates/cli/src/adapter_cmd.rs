@@ -140,34 +140,19 @@ fn load_checkpoint(dir: &Path) -> Result<AdapterCheckpoint> {
 fn train_cmd(robot: &str, pairs_dir: &Path, out: &Path, config: &TrainConfig) -> Result<()> {
     let pairs = open_pairs(pairs_dir)?;
     let s = &pairs.info().summary;
-    println!(
-        "adapter: robot {}, d_e {}, {} train / {} held-out frames; {} steps of {} frames, lr {:.1e}",
-        s.robot, s.d_e, s.train.frames, s.heldout.frames, config.steps, config.batch, config.lr
-    );
+    println!("adapter: robot {}, d_e {}, {} train / {} held-out frames; {} steps of {} frames, lr {:.1e}", s.robot, s.d_e, s.train.frames, s.heldout.frames, config.steps, config.batch, config.lr);
     let bar = crate::bar(config.steps, "train [{bar:30}] {pos}/{len} steps {msg} (eta {eta})");
     let summary = train(&pairs, robot, config, out, &mut |e| match e {
         Event::Step(r) => {
             bar.set_position(r.step);
             bar.set_message(format!("loss {:.4} lr {:.2e}", r.loss, r.lr));
         }
-        Event::Heldout(h) => {
-            let line = format!("  step {:>6}: held-out loss {:.4}, MPJRE {:.2} deg on {} frames", h.step, h.heldout_loss, h.heldout_mpjre_deg, h.frames);
-            bar.suspend(|| println!("{line}"));
-        }
+        Event::Heldout(h) => bar.suspend(|| println!("  {}", h.summary())),
         Event::Checkpoint(_) => {}
     })
     .with_context(|| format!("training on {}", pairs_dir.display()))?;
     bar.finish_and_clear();
-    println!(
-        "adapter: {} steps in {:.1} s ({} parameters), final loss {:.4}, held-out MPJRE {:.2} deg; checkpoint {}, metrics {}",
-        summary.steps,
-        summary.seconds,
-        summary.parameters,
-        summary.final_loss,
-        summary.heldout.heldout_mpjre_deg,
-        summary.checkpoint.display(),
-        summary.metrics.display()
-    );
+    println!("{}", summary.summary());
     Ok(())
 }
 
@@ -211,11 +196,7 @@ fn pairs_cmd(corpus_dir: &Path, robot: &str, exclude: &[String], out: &Path) -> 
     let summary = wbwam_adapter::pairs::write_pairs(out, &spec.name, &spec.model.joint_names(), sequences)?;
     let threads = rayon::current_num_threads();
     println!("{n} sequences, {} frames retargeted onto {} in {secs:.1} s ({:.0} frames/s on {threads} threads) -> {}", quality.frames, spec.name, quality.frames as f64 / secs, out.display());
-    println!(
-        "  body position error {:.1} cm (frame-weighted); limit violations {}; lowest sole {:.3} m; {} frames lifted off the ground",
-        quality.mean_position_error_cm, quality.limit_violations, quality.min_sole_height_m, quality.lifted_frames
-    );
-    println!("  {summary:?}");
+    println!("  {}\n  {summary:?}", quality.summary());
     Ok(())
 }
 
@@ -230,13 +211,6 @@ fn check_cmd(ck_dir: &Path, robot_motion: &Path, fps: f64, human: &Path, rig: &c
     };
     let c = external_check(&ck, &motion, &loaded, own.as_ref().map(|(done, spec)| (spec, done)))?;
     println!("{} (G_e) against {} ({} frames from source frame {}):", robot_motion.display(), human.display(), c.frames, c.first_source_frame);
-    let expressed = c.per_joint.iter().filter(|j| !j.2).count();
-    println!("  MPJRE all 21 joints {:.2} deg; the {expressed} the robot expresses {:.2} deg", c.all_deg, c.expressed_deg);
-    if let Some(own) = c.own_retarget_deg {
-        println!("  for comparison, G_e on wbwam's own retarget of the human clip: {own:.2} deg (all 21 joints)");
-    }
-    for (name, deg, lacking) in &c.per_joint {
-        println!("  {:<15} {:>6.2}{}", name, deg, if *lacking { "  (robot lacks it)" } else { "" });
-    }
+    print!("{}", c.report());
     Ok(())
 }

@@ -6,8 +6,8 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use wbwam_corpus::build::{build, build_with_adapters, ShardSpec};
-use wbwam_corpus::config::{CorpusConfig, Filters, SourceConfig};
+use wbwam_corpus::build::{build_with_adapters, ShardSpec};
+use wbwam_corpus::config::CorpusConfig;
 use wbwam_corpus::report::StatsTable;
 use wbwam_corpus::store::{merge_corpora, Corpus};
 use wbwam_motion::bvh::Bvh;
@@ -20,8 +20,6 @@ mod adapter_cmd;
 mod retarget_cmd;
 #[cfg(feature = "sim")]
 mod sim_cmd;
-#[cfg(feature = "sim")]
-mod sim_demos;
 mod robot_cmd;
 mod stage1_cmd;
 mod text_cmd;
@@ -149,11 +147,7 @@ pub(crate) struct RigArgs {
 impl RigArgs {
     /// The profile the flags name, or `None` to detect it per file.
     fn profile(&self) -> Result<Option<RigProfile>> {
-        match (&self.rig, &self.mapping) {
-            (Some(r), _) => Ok(Some(RigProfile::by_name(r).with_context(|| format!("unknown rig `{r}`; `wbwam motion rigs` lists them"))?)),
-            (None, Some(m)) => Ok(Some(RigProfile::from_file(m)?)),
-            _ => Ok(None),
-        }
+        Ok(RigProfile::chosen(self.rig.as_deref(), self.mapping.as_deref())?)
     }
 }
 
@@ -278,9 +272,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Motion(MotionCmd::Preview { input, rig, out, columns }) => preview(&input, &rig, &out, columns),
         Command::Motion(MotionCmd::Rigs) => {
             for p in RigProfile::builtin() {
-                let units = p.units_to_m.map_or("inferred".to_string(), |u| format!("{u} m/unit"));
-                let mapped = p.joints.iter().flatten().count();
-                println!("{:<18} {:>2}/22 joints mapped, {units}, {} rest-frame entries", p.name, mapped, p.frames.len());
+                println!("{}", p.summary());
             }
             Ok(())
         }
@@ -339,6 +331,14 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
+/// The CPU's model name from /proc/cpuinfo, for benchmark reports.
+pub(crate) fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
+        .unwrap_or_else(|| "unknown CPU".into())
+}
+
 /// A progress bar over `len` items drawn with `template` (indicatif's template syntax).
 pub(crate) fn bar(len: u64, template: &str) -> ProgressBar {
     let bar = ProgressBar::new(len);
@@ -354,14 +354,7 @@ fn build_corpus(cfg: &CorpusConfig, config_path: &Path, out: &Path, shard: Optio
     })
     .with_context(|| format!("building {}", out.display()))?;
     bar.finish_and_clear();
-    println!(
-        "corpus {}: {} sequences, {} frames, {:.3} h ({} held out)",
-        out.display(),
-        summary.sequences,
-        summary.frames,
-        summary.hours,
-        summary.heldout.sequences
-    );
+    println!("{}", summary.summary(out));
     let c = Corpus::open(out)?;
     print!("{}", StatsTable::of(&c).render());
     Ok(())
@@ -371,16 +364,8 @@ fn demo(out: &Path, clips: usize, seed: u64, steps: u64) -> Result<()> {
     let bvh_dir = out.join("synthetic-bvh");
     let files = wbwam_motion::synthetic::write_dataset(&bvh_dir, seed, clips, 6.0, 60.0)?;
     println!("synthetic source: {} procedural BVH clips (walk, reach, squat, wave; rig wbwam-synth, 60 fps) in {}", files.len(), bvh_dir.display());
-    let cfg = CorpusConfig {
-        root: Some(bvh_dir.clone()),
-        filters: Filters::default(),
-        sources: vec![SourceConfig::synthetic(
-            vec![bvh_dir.join("*.bvh").to_string_lossy().into_owned()],
-            Some(bvh_dir.join("texts.tsv")),
-        )],
-    };
     let corpus_dir = out.join("corpus");
-    build_corpus(&cfg, Path::new("<built-in synthetic>"), &corpus_dir, None)?;
+    build_corpus(&CorpusConfig::synthetic_folder(&bvh_dir), Path::new("<built-in synthetic>"), &corpus_dir, None)?;
     let png = out.join("preview.png");
     save_png(&corpus_preview(&Corpus::open(&corpus_dir)?, "synthetic corpus (procedural, not capture), 30 fps")?, &png)?;
     println!("preview picture: {}", png.display());
@@ -395,18 +380,7 @@ pub(crate) fn load_any(input: &Path, rig: &RigArgs, fps: f64) -> Result<Loaded> 
 fn convert(input: &Path, rig: &RigArgs, fps: f64, out: &Path) -> Result<()> {
     let loaded = load_any(input, rig, fps)?;
     wbwam_motion::npz::write_canonical_npz(out, &loaded.motion, &loaded.rig)?;
-    println!(
-        "{} -> {}: rig {}, {} frames at {} fps ({:.2} s)",
-        input.display(),
-        out.display(),
-        loaded.rig,
-        loaded.motion.frames(),
-        loaded.motion.fps,
-        loaded.motion.seconds()
-    );
-    for n in &loaded.notes {
-        println!("  {n}");
-    }
+    println!("{}", loaded.summary(input, out));
     Ok(())
 }
 
@@ -428,20 +402,7 @@ fn preview(input: &Path, rig: &RigArgs, out: &Path, columns: usize) -> Result<()
 
 fn inspect(dir: &Path, preview: Option<&Path>) -> Result<()> {
     let c = Corpus::open(dir)?;
-    let info = c.info();
-    println!("corpus {} (format {}, {} fps, {}-D)", dir.display(), info.format_version, info.fps, info.pose_dim);
-    println!("  {} sequences, {} frames, {:.3} h in {} shards", info.sequences, info.frames, info.hours, info.shards.len());
-    let train = c.split_indices(wbwam_corpus::split::Split::Train).len();
-    println!("  split: {train} train, {} held out (by capture hash)", info.sequences - train);
-    for p in [25, 50, 100] {
-        let idx = c.subset(p);
-        let hours: f64 = idx.iter().map(|&i| c.sequences()[i].seconds / 3600.0).sum();
-        println!("  subset {p:>3}%: {} sequences, {hours:.3} h", idx.len());
-    }
-    println!("  first sequences:");
-    for e in c.sequences().iter().take(5) {
-        println!("    {:<40} {:>6} frames  {:?}  {}", e.id, e.frames, e.split, e.texts.first().map(String::as_str).unwrap_or("-"));
-    }
+    print!("{}", wbwam_corpus::report::overview(&c, dir));
     if let Some(png) = preview {
         save_png(&corpus_preview(&c, &format!("{}", dir.display()))?, png)?;
         println!("preview picture: {}", png.display());
@@ -455,14 +416,14 @@ fn bench_engine(json: bool) -> Result<()> {
     use wbwam_models::bench::{bench_sample, bench_train};
     let threads = rayon::current_num_threads();
     let mut out = serde_json::Map::new();
-    println!("Motion Expert engine, fp32, {threads} threads (reference protocol: medians after warm-ups):");
+    println!("Motion Expert engine, fp32, {threads} threads of {} (reference protocol: medians after warm-ups):", cpu_model());
     for (key, name) in [("train_small", "small"), ("train_reference", "reference-train")] {
-        let r = bench_train(name, threads, 64, 3, 20).map_err(anyhow::Error::msg)?;
+        let r = bench_train(name, threads, 64, 3, 20)?;
         println!("  {}", r.summary());
         out.insert(key.into(), serde_json::to_value(&r)?);
     }
     for (key, name) in [("infer", "reference-infer"), ("paper", "paper")] {
-        let r = bench_sample(name, threads, 1, 4, 2, 10).map_err(anyhow::Error::msg)?;
+        let r = bench_sample(name, threads, 1, 4, 2, 10)?;
         println!("  {}", r.summary());
         out.insert(key.into(), serde_json::to_value(&r)?);
     }
@@ -479,37 +440,17 @@ fn bench(data: Option<PathBuf>, corpus: Option<PathBuf>, json: bool) -> Result<(
 
 fn bench_corpus(data: Option<PathBuf>, corpus: Option<PathBuf>, json: bool) -> Result<()> {
     let tmp = std::env::temp_dir().join(format!("wbwam-bench-{}", std::process::id()));
-    let data = data.or_else(|| {
-        let d = PathBuf::from("../shared/data");
-        d.join("MANIFEST.tsv").is_file().then_some(d)
-    });
-    let files: Vec<PathBuf> = match &data {
-        // The shared config's sources, rooted at the data folder given.
-        Some(d) => {
-            let cfg = CorpusConfig::from_file_with_root(Path::new("configs/shared-data.toml"), &std::fs::canonicalize(d).with_context(|| format!("data folder {}", d.display()))?)
-                .context("configs/shared-data.toml (run from the repo root)")?;
-            wbwam_corpus::build::list_files(&cfg)?.into_iter().map(|(_, f)| f).collect()
-        }
-        None => wbwam_motion::synthetic::write_dataset(&tmp.join("bvh"), 0, 8, 6.0, 120.0)?,
-    };
-    let cb = wbwam_corpus::bench::canonicalization(&files);
-    let corpus_dir = match corpus {
-        Some(c) => c,
-        None => {
-            let bvh = wbwam_motion::synthetic::write_dataset(&tmp.join("synth"), 0, 16, 10.0, 30.0)?;
-            let sources = vec![SourceConfig::synthetic(bvh.iter().map(|p| p.to_string_lossy().into_owned()).collect(), None)];
-            let dir = tmp.join("corpus");
-            build(&CorpusConfig { root: None, filters: Filters::default(), sources }, Path::new("<bench>"), &dir, None, &|_, _| {})?;
-            dir
-        }
-    };
-    let sb = wbwam_corpus::bench::sampler(&Corpus::open(&corpus_dir)?, 256)?;
+    let data = data.or_else(|| Some(PathBuf::from("../shared/data")).filter(|d| d.join("MANIFEST.tsv").is_file()));
+    let b = wbwam_corpus::bench::corpus_bench(Path::new("configs/shared-data.toml"), data.as_deref(), corpus.as_deref(), &tmp)
+        .context("the corpus benchmark (configs/shared-data.toml: run from the repo root)");
     // Best effort: a leftover temp folder is harmless.
     let _ = std::fs::remove_dir_all(&tmp);
+    let b = b?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"canonicalization": cb, "sampler": sb}))?);
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"canonicalization": b.canonicalization, "sampler": b.sampler}))?);
     } else {
-        print!("{}{}", cb.table(&data.map_or("synthetic".into(), |d| d.display().to_string())), sb.table());
+        println!("corpus pipeline on one core of {}:", cpu_model());
+        print!("{}", b.table());
     }
     Ok(())
 }

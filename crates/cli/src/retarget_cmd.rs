@@ -4,9 +4,10 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{bail, Result};
+use wbwam_robot::agreement::agreement_table;
 use wbwam_robot::builtin::RobotSpec;
 use wbwam_robot::gmr::IkConfig;
-use wbwam_robot::pipeline::{bench_retarget, joint_states, reference_agreement, retarget_file, retarget_folder, write_joint_states, RetargetedFile};
+use wbwam_robot::pipeline::{bench_retarget, joint_states, reference_agreement, retarget_file, retarget_folder, write_joint_states};
 use wbwam_robot::retarget::{LimitSet, RetargetOptions};
 use wbwam_viz::preview::retarget_preview;
 
@@ -88,13 +89,11 @@ pub fn run(args: &RetargetArgs) -> Result<()> {
     let done = retarget_file(&args.input, &spec, options, args.rig.profile()?.as_ref(), args.native)?;
     let secs = start.elapsed().as_secs_f64();
     write_joint_states(&args.out, &joint_states(&spec, &done.retargeted))?;
-    print_report(args, &done, secs);
+    let r = &done.retargeted.report;
+    println!("{} -> {}: {}\n  {}", args.input.display(), args.out.display(), r.speed_line(secs), r.quality_line());
     if let Some(reference) = &args.reference {
         println!("  against {} (frames {}..{}):", reference.display(), done.dropped, done.dropped + done.retargeted.states.len());
-        println!("  {:<6} {:>6} {:>10} {:>12}", "group", "joints", "|diff| deg", "correlation");
-        for g in reference_agreement(reference, &spec, &done)? {
-            println!("  {:<6} {:>6} {:>10.2} {:>12.3}", g.group, g.joints, g.mean_abs_deg, g.correlation);
-        }
+        print!("{}", agreement_table(&reference_agreement(reference, &spec, &done)?));
     }
     if let Some(png) = &args.preview {
         let human = crate::load_any(&args.input, &args.rig, wbwam_motion::CANONICAL_FPS)?;
@@ -103,21 +102,6 @@ pub fn run(args: &RetargetArgs) -> Result<()> {
         println!("  preview: {}", png.display());
     }
     Ok(())
-}
-
-fn print_report(args: &RetargetArgs, done: &RetargetedFile, secs: f64) {
-    let r = &done.retargeted.report;
-    println!(
-        "{} -> {}: {} frames in {:.2} s ({:.0} frames/s, one core), {:.1} IK steps per frame, {} fresh starts taken",
-        args.input.display(),
-        args.out.display(),
-        r.frames,
-        secs,
-        r.frames as f64 / secs,
-        r.mean_ik_steps,
-        r.restarts
-    );
-    println!("  {}", r.quality_line());
 }
 
 fn run_folder(args: &RetargetArgs, spec: &RobotSpec, options: RetargetOptions) -> Result<()> {
@@ -130,26 +114,10 @@ fn run_folder(args: &RetargetArgs, spec: &RobotSpec, options: RetargetOptions) -
     let bar = crate::bar(files as u64, "{bar:40} {pos}/{len} files {elapsed} (eta {eta}) {msg}");
     let report = retarget_folder(&args.input, &args.out, ext, spec, options, args.rig.profile()?.as_ref(), args.native, &|| bar.inc(1))?;
     bar.finish_and_clear();
-    let (mut frames, mut failed) = (0, 0);
-    for (f, r) in &report.files {
-        match r {
-            Ok(n) => frames += n,
-            Err(e) => {
-                failed += 1;
-                eprintln!("{}: {e}", f.display());
-            }
-        }
+    for (f, e) in report.files.iter().filter_map(|(f, r)| Some((f, r.as_ref().err()?))) {
+        eprintln!("{}: {e}", f.display());
     }
-    println!(
-        "{} files ({} failed) -> {}: {} frames in {:.1} s ({:.0} frames/s on {} threads)",
-        report.files.len(),
-        failed,
-        args.out.display(),
-        frames,
-        report.seconds,
-        frames as f64 / report.seconds,
-        rayon::current_num_threads()
-    );
+    println!("{}", report.summary(&args.out));
     Ok(())
 }
 
@@ -157,37 +125,16 @@ fn run_folder(args: &RetargetArgs, spec: &RobotSpec, options: RetargetOptions) -
 /// IK, ground) and IK alone, on the two LAFAN1 clips of `DATA/humanoid/lafan1_human_bvh` (default
 /// data `../shared/data`), else on the built-in synthetic source.
 pub fn bench(data: Option<PathBuf>, json: bool) -> Result<()> {
-    let spec = RobotSpec::builtin("g1")?;
-    let dir = data.unwrap_or_else(|| PathBuf::from("../shared/data")).join("humanoid/lafan1_human_bvh");
-    let mut files = wbwam_robot::pipeline::motion_files(&dir).unwrap_or_default();
     let tmp = std::env::temp_dir().join(format!("wbwam-bench-retarget-{}", std::process::id()));
-    let (what, profile) = if files.is_empty() {
-        files = wbwam_motion::synthetic::write_dataset(&tmp, 0, 2, 20.0, 30.0)?;
-        ("synthetic (../shared/data absent)", None)
-    } else {
-        ("LAFAN1 dance1 + walk4", wbwam_motion::rig::RigProfile::by_name("lafan1"))
-    };
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-    let b = pool.install(|| bench_retarget(&spec, &files, profile.as_ref()))?;
+    let b = bench_retarget(&RobotSpec::builtin("g1")?, &data.unwrap_or_else(|| PathBuf::from("../shared/data")), &tmp);
     // Best effort: a leftover temp folder is harmless.
     let _ = std::fs::remove_dir_all(&tmp);
-    let cpu = cpu_model();
-    let (e2e, ik) = (b.frames as f64 / b.total_seconds, b.frames as f64 / b.ik_seconds);
+    let (b, cpu) = (b?, crate::cpu_model());
     if json {
-        println!("{}", serde_json::json!({"retarget": {"data": what, "frames": b.frames, "end_to_end_fps_per_core": e2e, "ik_fps_per_core": ik, "cpu": cpu}}));
+        let (e2e, ik) = (b.frames as f64 / b.total_seconds, b.frames as f64 / b.ik_seconds);
+        println!("{}", serde_json::json!({"retarget": {"data": b.data, "frames": b.frames, "end_to_end_fps_per_core": e2e, "ik_fps_per_core": ik, "cpu": cpu}}));
     } else {
-        println!("retargeting onto the G1, one core of {cpu}, data: {what}");
-        println!("  end to end (read BVH, canonicalize, FK, two-stage IK, ground): {e2e:>7.0} frames/s ({} frames in {:.2} s)", b.frames, b.total_seconds);
-        println!("  IK alone (targets, both stages, both starts, report):          {ik:>7.0} frames/s");
-        println!("  GMR for comparison: 35-45 fps (i9-13900K) and 60-70 (Threadripper 7960X) per its README; its IK loop alone 156-230 frames/s on one core of this machine type");
+        print!("{}", b.table(&cpu));
     }
     Ok(())
-}
-
-/// The CPU's model name from /proc/cpuinfo.
-fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
-        .unwrap_or_else(|| "unknown CPU".into())
 }

@@ -2,11 +2,9 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
-use wbwam_sim::env::{Env, ObsMode, IMAGE_SIZE};
-use wbwam_sim::eval::{agent_from_spec, evaluate_task, expert_pictures, file_safe, summarize, summary_table, TaskSummary, CHUNK_ROWS};
-use wbwam_sim::task::{InitState, Layout, TaskKind, EVAL_STATES};
-use wbwam_viz::grid::{image_grid, Tile};
+use anyhow::{Context, Result};
+use wbwam_sim::eval::{evaluate_policy, summary_table, write_expert_views, write_scene, write_summaries, CHUNK_ROWS};
+use wbwam_sim::task::TaskKind;
 
 /// A task, or every task.
 #[derive(Clone, Debug)]
@@ -60,7 +58,7 @@ pub enum SimCmd {
     },
     /// Generate scripted expert demonstrations as a LeRobot v2.1 dataset (parquet, egocentric MP4,
     /// stats, openpi norm_stats.json); failed episodes are counted and not written.
-    Demos(crate::sim_demos::DemosArgs),
+    Demos(DemosArgs),
     /// Measure the simulator on one core: environment frames/s with and without the camera,
     /// H.264 encoding, closed-loop real-time factor.
     Bench {
@@ -95,6 +93,25 @@ pub enum SimCmd {
     },
 }
 
+/// Arguments of `wbwam sim demos`.
+#[derive(clap::Args)]
+pub struct DemosArgs {
+    /// Task name (see `sim scene`).
+    pub task: TaskKind,
+    /// Successful episodes to write.
+    #[arg(long, default_value_t = 100, value_parser = positive)]
+    pub episodes: usize,
+    /// Output dataset directory (LeRobot v2.1).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Worker threads (default: one per core).
+    #[arg(long, value_parser = positive)]
+    pub jobs: Option<usize>,
+    /// Replace an existing dataset at --out.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
 /// Runs a `wbwam sim` subcommand.
 pub fn run(cmd: SimCmd) -> Result<()> {
     // Mesa's llvmpipe renders 224 x 224 as fast on one thread as on two (sim spike), and one
@@ -105,80 +122,51 @@ pub fn run(cmd: SimCmd) -> Result<()> {
     }
     match cmd {
         SimCmd::Scene { task, seed, out } => {
-            let layout = Layout::new(&InitState::from_seed(task, seed));
-            let xml = wbwam_sim::scene::build_scene(&layout.scene)?;
-            write_file(&out, xml.as_bytes())?;
-            println!("wrote {} ({}, seed {seed}: {})", out.display(), task.name(), layout.instruction);
+            let instruction = write_scene(task, seed, &out)?;
+            println!("wrote {} ({}, seed {seed}: {instruction})", out.display(), task.name());
             Ok(())
         }
-        SimCmd::View { task, seed, out } => view(task, seed, &out),
-        SimCmd::Demos(args) => crate::sim_demos::run(&args),
+        SimCmd::View { task, seed, out } => {
+            println!("{}", write_expert_views(task, seed, &out)?);
+            println!("wrote {} and {}", out.join("ego.png").display(), out.join("filmstrip.png").display());
+            Ok(())
+        }
+        SimCmd::Demos(args) => demos(&args),
         SimCmd::Bench { frames } => {
-            let figures = wbwam_sim::bench::run(frames)?;
-            println!("wbwam sim bench (one thread, LP_NUM_THREADS=1; {} cores on this machine)", std::thread::available_parallelism().map_or(1, |n| n.get()));
-            for f in figures {
-                println!("{:<48} {:>10.1} {}", f.name, f.value, f.unit);
-            }
+            print!("{}", wbwam_sim::bench::table(&wbwam_sim::bench::run(frames)?));
             Ok(())
         }
-        SimCmd::Eval { task, rollouts, policy, replan_every, out, no_video } => {
-            let tasks = match task {
-                TaskChoice::All => TaskKind::ALL.to_vec(),
-                TaskChoice::One(t) => vec![t],
-            };
-            if rollouts > EVAL_STATES {
-                bail!("--rollouts must be at most {EVAL_STATES} (the committed evaluation states per task)");
-            }
-            let mut summaries = Vec::new();
-            for t in tasks {
-                summaries.push(eval_task(t, rollouts, &policy, replan_every, &out, !no_video)?);
-            }
-            print!("{}", summary_table(&summaries));
-            let path = out.join(format!("eval-{}.json", file_safe(&summaries[0].policy)));
-            write_file(&path, &serde_json::to_vec_pretty(&summaries)?)?;
-            println!("wrote {}", path.display());
-            Ok(())
-        }
+        SimCmd::Eval { task, rollouts, policy, replan_every, out, no_video } => eval(task, rollouts, &policy, replan_every, &out, !no_video),
     }
 }
 
-fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+fn eval(task: TaskChoice, rollouts: usize, policy: &str, replan_every: usize, out: &Path, video: bool) -> Result<()> {
+    let tasks = match task {
+        TaskChoice::All => TaskKind::ALL.to_vec(),
+        TaskChoice::One(t) => vec![t],
+    };
+    let mut summaries = Vec::new();
+    for t in tasks {
+        let bar = crate::bar(rollouts as u64, "{prefix} [{bar:30}] {pos}/{len} rollouts {elapsed}");
+        let progress = |name: &str, n: usize| {
+            bar.set_prefix(format!("{} / {name}", t.name()));
+            bar.set_position(n as u64);
+        };
+        summaries.push(evaluate_policy(t, rollouts, policy, replan_every, out, video, &progress).with_context(|| format!("{} with {policy}", t.name()))?);
+        bar.finish_and_clear();
     }
-    Ok(wbwam_atomic::write(path, bytes)?)
-}
-
-fn view(task: TaskKind, seed: u64, out: &Path) -> Result<()> {
-    let pictures = expert_pictures(task, seed, 45, (320, 240))?;
-    let (ego, overview, e) = (&pictures.ego, &pictures.overview, &pictures.evaluation);
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let ego_size = (IMAGE_SIZE as u32, IMAGE_SIZE as u32);
-    for (name, frames, (width, height), columns) in [("ego.png", ego, ego_size, 6), ("filmstrip.png", overview, (320, 240), 5)] {
-        let tiles: Vec<Tile> = frames.iter().map(|(t, rgb)| Tile { rgb, width, height, label: format!("{t:.1} s") }).collect();
-        wbwam_viz::save_png(&image_grid(&tiles, columns)?, &out.join(name))?;
-    }
-    let reached: Vec<String> = task
-        .milestones()
-        .iter()
-        .zip(&e.milestones.reached)
-        .map(|((n, _), r)| r.map_or(format!("{n} not reached"), |t| format!("{n} at {t:.1} s")))
-        .collect();
-    println!("{} seed {seed}: {} / {} points ({}){}", task.name(), e.points, task.max_points(), reached.join(", "), if e.fell { ", fell" } else { "" });
-    println!("wrote {} and {}", out.join("ego.png").display(), out.join("filmstrip.png").display());
+    print!("{}", summary_table(&summaries));
+    println!("wrote {}", write_summaries(out, &summaries)?.display());
     Ok(())
 }
 
-fn eval_task(task: TaskKind, rollouts: usize, policy: &str, replan_every: usize, out: &Path, video: bool) -> Result<TaskSummary> {
-    let (mut agent, name) = agent_from_spec(task, policy)?;
-    let mut env = Env::new(task, if video { ObsMode::Rgb } else { ObsMode::State })?;
-    let bar = crate::bar(rollouts as u64, "{prefix} [{bar:30}] {pos}/{len} rollouts {elapsed}");
-    bar.set_prefix(format!("{} / {name}", task.name()));
-    let dir = out.join(task.name());
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let videos = video.then_some((dir.as_path(), name.as_str()));
-    let results = evaluate_task(&mut env, agent.as_mut(), rollouts, replan_every, videos, &|n| bar.set_position(n as u64)).with_context(|| format!("{} with {name}", task.name()))?;
+/// `wbwam sim demos`: scripted expert demonstrations as a LeRobot v2.1 dataset.
+fn demos(args: &DemosArgs) -> Result<()> {
+    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let bar = crate::bar(args.episodes as u64, "{prefix} [{bar:30}] {pos}/{len} demos {elapsed} (eta {eta})");
+    bar.set_prefix(args.task.name());
+    let r = wbwam_sim::demos::generate(args.task, args.episodes, &args.out, jobs, args.overwrite, &|n| bar.set_position(n as u64))?;
     bar.finish_and_clear();
-    write_file(&dir.join(format!("rollouts-{}.json", file_safe(&name))), &serde_json::to_vec_pretty(&results)?)?;
-    Ok(summarize(task, &name, &results))
+    println!("{}", r.summary(args.task));
+    Ok(())
 }

@@ -6,11 +6,9 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use indicatif::ProgressBar;
 use wbwam_corpus::store::Corpus;
-use wbwam_stage1::batch::TextTable;
-use wbwam_stage1::checkpoint;
 use wbwam_stage1::config::Stage1Config;
 use wbwam_stage1::curve::write_learning_curve;
-use wbwam_stage1::eval::{evaluate, EvalOptions, EvalReport};
+use wbwam_stage1::eval::{evaluate_checkpoint, EvalOptions, EvalReport};
 use wbwam_stage1::study::{scaling_study, study_table};
 use wbwam_stage1::train::{pretrain, Event, TrainSummary};
 
@@ -86,7 +84,7 @@ fn step_bar(total: u64, label: &str) -> ProgressBar {
 /// Runs pretraining with a progress bar; prints held-out checks as they come.
 pub fn run_pretrain(config: &Stage1Config, resume: bool, label: &str) -> Result<TrainSummary> {
     let corpus = Corpus::open(&config.data.corpus).with_context(|| format!("opening corpus {}", config.data.corpus.display()))?;
-    let mc = config.model_config().map_err(anyhow::Error::msg)?;
+    let mc = config.model_config()?;
     println!("{label}: Motion Expert {} ({} parameters), batch {}, {} steps, corpus {}", config.model.preset, mc.param_count(), config.train.batch, config.train.steps, config.data.corpus.display());
     let bar = step_bar(config.train.steps, label);
     let summary = pretrain(config, &corpus, resume, &mut |e| on_event(&bar, e))?;
@@ -105,14 +103,8 @@ fn on_event(bar: &ProgressBar, e: Event<'_>) {
             bar.set_message(format!("loss {:.4} lr {:.2e} {:.1} steps/s", r.loss, r.lr, r.steps_per_s));
         }
         Event::Heldout(h) => {
-            let model = h.mpjre.rows.iter().find(|r| r.method.starts_with("Motion Expert"));
-            let st = h.mpjre.row("Static");
-            if let (Some(m), Some(s)) = (model, st) {
-                let line = format!(
-                    "  step {:>6}: held-out loss {:.4}, MPJRE H32 {:.2} deg (Static {:.2}, {:+.1} %) on {} windows",
-                    h.step, h.heldout_loss, m.h32, s.h32, m.reduction_h32, h.mpjre.windows
-                );
-                bar.suspend(|| println!("{line}"));
+            if let Some(line) = h.summary() {
+                bar.suspend(|| println!("  {line}"));
             }
         }
         Event::Checkpoint(_) => {}
@@ -121,21 +113,19 @@ fn on_event(bar: &ProgressBar, e: Event<'_>) {
 
 /// Evaluates a checkpoint with a progress bar and prints the table.
 pub fn run_eval(ck_dir: &Path, corpus: Option<&Path>, opts: &EvalOptions, json: Option<&Path>) -> Result<EvalReport> {
-    let ck = checkpoint::load(ck_dir).with_context(|| format!("loading checkpoint {}", ck_dir.display()))?;
-    let corpus_dir = corpus.map(Path::to_path_buf).unwrap_or_else(|| ck.state.corpus.clone());
-    let corpus = Corpus::open(&corpus_dir).with_context(|| format!("opening corpus {}", corpus_dir.display()))?;
-    let text = TextTable::open(&corpus, &ck.state.encoder)?;
-    let windows = wbwam_stage1::eval::heldout_windows(&corpus, opts.stride, opts.max_windows).len();
-    let bar = crate::bar((windows * opts.steps.len() * opts.noise_scales.len()) as u64, "sampling [{bar:30}] {pos}/{len} windows (eta {eta})");
-    let report = evaluate(&ck.model, &ck.store, &corpus, &text, &ck.normalizer, opts, &mut |n| bar.inc(n as u64));
+    let bar = crate::bar(0, "sampling [{bar:30}] {pos}/{len} windows (eta {eta})");
+    let e = evaluate_checkpoint(ck_dir, corpus, opts, &mut |total, done| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })
+    .with_context(|| format!("evaluating checkpoint {}", ck_dir.display()))?;
     bar.finish_and_clear();
-    println!("checkpoint {} (step {}), corpus {}", ck_dir.display(), ck.state.step, corpus_dir.display());
-    print!("{}", report.table());
+    print!("checkpoint {} (step {}), corpus {}\n{}", ck_dir.display(), e.step, e.corpus.display(), e.report.table());
     if let Some(p) = json {
-        wbwam_atomic::write(p, serde_json::to_string_pretty(&report)?.as_bytes())?;
+        wbwam_atomic::write(p, serde_json::to_string_pretty(&e.report)?.as_bytes())?;
         println!("wrote {}", p.display());
     }
-    Ok(report)
+    Ok(e.report)
 }
 
 /// `wbwam pretrain`.
@@ -196,20 +186,11 @@ pub fn demo_stage1(corpus_dir: &Path, out: &Path, preset: &str, steps: u64) -> R
     let encoder = wbwam_text::bert::BertEncoder::load(&model_dir)?;
     let summary = wbwam_text::cache::embed_corpus(corpus_dir, &encoder, &mut |_, _| {})?;
     println!("text embeddings: {} unique texts ({} sequences, {} without text) in {}", summary.unique_texts, summary.sequences, summary.sequences_without_text, summary.dir.display());
-    let toml = format!(
-        "[model]\npreset = {preset:?}\n[data]\ncorpus = {:?}\n[train]\nsteps = {steps}\nbatch = 32\nlr = 1e-3\neval_every = {}\neval_windows = 64\ncheckpoint_every = 0\nout = {:?}\n",
-        corpus_dir.to_string_lossy(),
-        (steps / 4).max(1),
-        out.join("stage1").to_string_lossy()
-    );
-    let config = Stage1Config::parse(&toml, Path::new("<built-in demo config>"))?;
+    let config = Stage1Config::demo(preset, corpus_dir, steps, &out.join("stage1"))?;
     let run = run_pretrain(&config, false, "pretrain")?;
     let report = run_eval(&run.checkpoint, Some(corpus_dir), &EvalOptions::default(), Some(&out.join("eval.json")))?;
-    if let (Some(m), Some(s)) = (report.rows.iter().find(|r| r.method.starts_with("Motion Expert")), report.row("Static")) {
-        println!(
-            "Motion Expert ({}) on held-out synthetic cycles: MPJRE H32 {:.2} deg vs Static {:.2} deg: {:+.1} % reduction at H32.",
-            preset, m.h32, s.h32, m.reduction_h32
-        );
+    if let Some((m, s)) = report.headline() {
+        println!("Motion Expert ({preset}) on held-out synthetic cycles: MPJRE H32 {:.2} deg vs Static {:.2} deg: {:+.1} % reduction at H32.", m.h32, s.h32, m.reduction_h32);
         println!("(Synthetic cycles prove the pipeline runs end to end, not that the motion prior is good; point `wbwam pretrain` at a corpus of real capture for that.)");
     }
     Ok(())

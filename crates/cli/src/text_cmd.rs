@@ -49,7 +49,7 @@ pub fn run(cmd: TextCommand) -> Result<()> {
         }
         TextCommand::Embed { corpus, model } => embed(&corpus, model.as_deref()),
         TextCommand::Similarity { a, b, model } => {
-            let enc = load_encoder(model.as_deref())?;
+            let enc = BertEncoder::load_or_fetch(model.as_deref()).context("loading the text encoder")?;
             let e = enc.encode(&[a.as_str(), b.as_str()]).context("encoding the two sentences")?;
             let s = cosine(&e[0].pooled(), &e[1].pooled());
             println!("{s:.4}  ({}; {} and {} tokens)", enc.name(), e[0].len, e[1].len);
@@ -58,21 +58,9 @@ pub fn run(cmd: TextCommand) -> Result<()> {
     }
 }
 
-/// The encoder of `model`, or the fetched all-MiniLM-L6-v2.
-fn load_encoder(model: Option<&Path>) -> Result<BertEncoder> {
-    let dir = match model {
-        Some(d) => d.to_path_buf(),
-        None => {
-            let root = default_cache_root();
-            fetch_minilm(&root).with_context(|| format!("fetching all-MiniLM-L6-v2 into {}", root.display()))?
-        }
-    };
-    BertEncoder::load(&dir).with_context(|| format!("loading the text encoder from {}", dir.display()))
-}
-
 /// `wbwam text embed`: encode with a progress bar, then print what was written.
 fn embed(corpus: &Path, model: Option<&Path>) -> Result<()> {
-    let enc = load_encoder(model)?;
+    let enc = BertEncoder::load_or_fetch(model).context("loading the text encoder")?;
     let bar = crate::bar(0, "embedding texts [{bar:40}] {pos}/{len} ({per_sec}, eta {eta})");
     let summary = embed_corpus(corpus, &enc, &mut |done, total| {
         bar.set_length(total as u64);
@@ -80,20 +68,6 @@ fn embed(corpus: &Path, model: Option<&Path>) -> Result<()> {
     })
     .with_context(|| format!("embedding the texts of {} with {}", corpus.display(), enc.name()))?;
     bar.finish_and_clear();
-    println!(
-        "{}: {} unique texts (empty string included) of {} sequences ({} without text, {} text entries), \
-         {} at the {}-token limit; {} x {} floats per text; {:.1} s ({:.0} texts/s)",
-        summary.dir.display(),
-        summary.unique_texts,
-        summary.sequences,
-        summary.sequences_without_text,
-        summary.text_occurrences,
-        summary.at_max_tokens,
-        wbwam_text::MAX_TEXT_TOKENS,
-        wbwam_text::MAX_TEXT_TOKENS,
-        summary.dim,
-        summary.encode_seconds,
-        summary.unique_texts as f64 / summary.encode_seconds.max(1e-9)
-    );
+    println!("{}", summary.summary());
     Ok(())
 }

@@ -1,7 +1,7 @@
 //! Benchmarks behind `wbwam bench` (measured, never asserted in tests). Everything runs on one thread
 //! so the figures are per core.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde::Serialize;
@@ -125,4 +125,80 @@ pub fn sampler(corpus: &Corpus, batch: usize) -> Result<SamplerBench, crate::sam
     let mut buf = vec![0f32; batch * crate::sampler::WINDOW_FLOATS];
     let (fill_gb_s, memcpy_gb_s) = bench_fill(&mut s, &mut buf, 200);
     Ok(SamplerBench { views_per_s, batch, fill_gb_s, memcpy_gb_s })
+}
+
+/// Why `wbwam bench --only corpus` could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// The shared config could not be read or rooted at the data folder.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// The files could not be listed, or the synthetic corpus built.
+    #[error(transparent)]
+    Build(#[from] crate::build::BuildError),
+    /// The corpus could not be opened.
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
+    /// The sampler could not start.
+    #[error(transparent)]
+    Sampler(#[from] crate::sampler::SamplerError),
+    /// The synthetic source could not be written.
+    #[error(transparent)]
+    Synthetic(#[from] wbwam_atomic::AtomicError),
+    /// The data folder does not exist.
+    #[error("data folder {path}: {source}")]
+    Data {
+        /// The folder.
+        path: PathBuf,
+        /// What the operating system said.
+        source: std::io::Error,
+    },
+}
+
+/// Both corpus benchmarks and what they ran on.
+#[derive(Clone, Debug, Serialize)]
+pub struct CorpusBench {
+    /// The canonicalized files' origin (the data folder, or "synthetic").
+    pub data: String,
+    /// Canonicalization beside the parse floor.
+    pub canonicalization: CanonicalizationBench,
+    /// The window sampler.
+    pub sampler: SamplerBench,
+}
+
+impl CorpusBench {
+    /// Both tables.
+    pub fn table(&self) -> String {
+        self.canonicalization.table(&self.data) + &self.sampler.table()
+    }
+}
+
+/// `wbwam bench --only corpus` on the current thread pool: canonicalization of the files of
+/// `config` (run from the repo root: `configs/shared-data.toml`) rooted at `data`, or of the
+/// synthetic source when `data` is `None`; the sampler on `corpus`, or on a synthetic corpus
+/// built in `tmp`.
+pub fn corpus_bench(config: &Path, data: Option<&Path>, corpus: Option<&Path>, tmp: &Path) -> Result<CorpusBench, BenchError> {
+    let files: Vec<PathBuf> = match data {
+        Some(d) => {
+            let root = std::fs::canonicalize(d).map_err(|source| BenchError::Data { path: d.to_path_buf(), source })?;
+            let cfg = crate::config::CorpusConfig::from_file_with_root(config, &root)?;
+            crate::build::list_files(&cfg)?.into_iter().map(|(_, f)| f).collect()
+        }
+        None => wbwam_motion::synthetic::write_dataset(&tmp.join("bvh"), 0, 8, 6.0, 120.0)?,
+    };
+    let canonicalization = canonicalization(&files);
+    let corpus_dir = match corpus {
+        Some(c) => c.to_path_buf(),
+        None => {
+            let bvh = wbwam_motion::synthetic::write_dataset(&tmp.join("synth"), 0, 16, 10.0, 30.0)?;
+            let sources = vec![crate::config::SourceConfig::synthetic(bvh.iter().map(|p| p.to_string_lossy().into_owned()).collect(), None)];
+            let cfg = crate::config::CorpusConfig { root: None, filters: Default::default(), sources };
+            let dir = tmp.join("corpus");
+            crate::build::build(&cfg, Path::new("<bench>"), &dir, None, &|_, _| {})?;
+            dir
+        }
+    };
+    let sampler = sampler(&Corpus::open(&corpus_dir)?, 256)?;
+    let data = data.map_or("synthetic".into(), |d| d.display().to_string());
+    Ok(CorpusBench { data, canonicalization, sampler })
 }

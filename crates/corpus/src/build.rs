@@ -31,8 +31,8 @@ pub enum BuildError {
     #[error("source `{source_name}`: bad glob `{pattern}`: {message}")]
     Glob { source_name: String, pattern: String, message: String },
     /// A rig or mapping named in the config is unknown or invalid.
-    #[error("source `{source_name}`: {message}")]
-    Rig { source_name: String, message: String },
+    #[error("source `{source_name}`: {source}")]
+    Rig { source_name: String, source: wbwam_motion::rig::RigError },
     /// A humanoid source cannot be set up: unknown robot, no adapter loader, a bad checkpoint.
     #[error("source `{source_name}`: {source}")]
     Humanoid { source_name: String, source: crate::humanoid::HumanoidSourceError },
@@ -236,17 +236,10 @@ impl Loader {
 }
 
 fn make_source(s: &SourceConfig, adapters: Option<AdapterLoader<'_>>) -> Result<Loader, BuildError> {
-    let rig_err = |message: String| BuildError::Rig { source_name: s.name.clone(), message };
     Ok(Loader::Motion(match s.format {
         Format::Bvh => {
-            let profile = match (&s.rig, &s.mapping) {
-                (Some(r), _) => Some(RigProfile::by_name(r).ok_or_else(|| {
-                    let names: Vec<String> = RigProfile::builtin().into_iter().map(|p| p.name).collect();
-                    rig_err(format!("unknown rig `{r}` (built in: {})", names.join(", ")))
-                })?),
-                (None, Some(m)) => Some(RigProfile::from_file(m).map_err(|e| rig_err(e.to_string()))?),
-                (None, None) => None,
-            };
+            let profile = RigProfile::chosen(s.rig.as_deref(), s.mapping.as_deref())
+                .map_err(|source| BuildError::Rig { source_name: s.name.clone(), source })?;
             Box::new(BvhSource { profile, fps_override: s.fps })
         }
         Format::Smpl => Box::new(SmplSource { options: SmplOptions { fps: s.fps, up: None } }),

@@ -268,6 +268,13 @@ impl CorpusConfig {
         c.resolve(origin, base)
     }
 
+    /// The config of a folder written by `wbwam_motion::synthetic::write_dataset`: its BVH files
+    /// and `texts.tsv`, default filters.
+    pub fn synthetic_folder(dir: &Path) -> CorpusConfig {
+        let source = SourceConfig::synthetic(vec![dir.join("*.bvh").to_string_lossy().into_owned()], Some(dir.join("texts.tsv")));
+        CorpusConfig { root: Some(dir.to_path_buf()), filters: Filters::default(), sources: vec![source] }
+    }
+
     /// Reads a config file with its data `root` replaced (a benchmark pointing a shared config at
     /// another copy of the data); relative `root` resolves against the current folder.
     pub fn from_file_with_root(path: &Path, root: &Path) -> Result<CorpusConfig, ConfigError> {

@@ -100,3 +100,23 @@ impl StatsTable {
         s
     }
 }
+
+/// `wbwam corpus inspect`: format, shards, split, nested subsets and the first sequences.
+pub fn overview(c: &Corpus, dir: &std::path::Path) -> String {
+    use std::fmt::Write as _;
+    let info = c.info();
+    let mut s = format!("corpus {} (format {}, {} fps, {}-D)\n", dir.display(), info.format_version, info.fps, info.pose_dim);
+    let _ = writeln!(s, "  {} sequences, {} frames, {:.3} h in {} shards", info.sequences, info.frames, info.hours, info.shards.len());
+    let train = c.split_indices(Split::Train).len();
+    let _ = writeln!(s, "  split: {train} train, {} held out (by capture hash)", info.sequences - train);
+    for p in [25, 50, 100] {
+        let idx = c.subset(p);
+        let hours: f64 = idx.iter().map(|&i| c.sequences()[i].seconds / 3600.0).sum();
+        let _ = writeln!(s, "  subset {p:>3}%: {} sequences, {hours:.3} h", idx.len());
+    }
+    s += "  first sequences:\n";
+    for e in c.sequences().iter().take(5) {
+        let _ = writeln!(s, "    {:<40} {:>6} frames  {:?}  {}", e.id, e.frames, e.split, e.texts.first().map(String::as_str).unwrap_or("-"));
+    }
+    s
+}

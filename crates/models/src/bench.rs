@@ -153,8 +153,8 @@ fn make_inputs(c: &MotionExpertConfig, batch: usize, text_len: usize, pad: bool,
 }
 
 /// A model of preset `name` with its parameters initialized (seed 0).
-fn build(name: &str) -> Result<(MotionExpert, ParamStore), String> {
-    let config = MotionExpertConfig::preset(name).ok_or_else(|| format!("unknown preset {name}"))?;
+fn build(name: &str) -> Result<(MotionExpert, ParamStore), crate::ModelsError> {
+    let config = MotionExpertConfig::named(name)?;
     let mut store = ParamStore::new();
     let model = MotionExpert::new(config, &mut store);
     model.init(&mut store, 0);
@@ -167,7 +167,7 @@ fn pool(threads: usize) -> rayon::ThreadPool {
 
 /// The training-step bench of preset `name` (see the module docs); `warmup` and `steps` are
 /// 3 and 20 in the protocol.
-pub fn bench_train(name: &str, threads: usize, batch: usize, warmup: usize, steps: usize) -> Result<TrainBench, String> {
+pub fn bench_train(name: &str, threads: usize, batch: usize, warmup: usize, steps: usize) -> Result<TrainBench, crate::ModelsError> {
     let (model, mut store) = build(name)?;
     pool(threads).install(|| {
         let c = model.config.clone();
@@ -232,7 +232,7 @@ pub fn bench_train(name: &str, threads: usize, batch: usize, warmup: usize, step
 
 /// The sampling bench of preset `name` (see the module docs); the protocol is batch 1,
 /// 4 Euler steps, 2 warm-ups and 10 samples.
-pub fn bench_sample(name: &str, threads: usize, batch: usize, euler_steps: usize, warmup: usize, samples: usize) -> Result<SampleBench, String> {
+pub fn bench_sample(name: &str, threads: usize, batch: usize, euler_steps: usize, warmup: usize, samples: usize) -> Result<SampleBench, crate::ModelsError> {
     let (model, store) = build(name)?;
     pool(threads).install(|| {
         let c = model.config.clone();

@@ -14,3 +14,14 @@ pub mod dit;
 pub mod flow;
 pub mod init;
 pub mod motion_expert;
+
+/// Errors of the models crate.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelsError {
+    /// A model preset name that is not one of [`motion_expert::PRESETS`].
+    #[error("unknown model preset {name:?} (known: {})", motion_expert::PRESETS.join(", "))]
+    UnknownPreset {
+        /// The name given.
+        name: String,
+    },
+}

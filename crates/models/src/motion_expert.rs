@@ -80,6 +80,11 @@ impl MotionExpertConfig {
         }
     }
 
+    /// [`Self::preset`], or an error naming the presets there are.
+    pub fn named(name: &str) -> Result<MotionExpertConfig, crate::ModelsError> {
+        Self::preset(name).ok_or_else(|| crate::ModelsError::UnknownPreset { name: name.to_string() })
+    }
+
     /// A preset by name: `tiny` and `small` train on a 2-core CPU; `paper` is the paper's
     /// expert (30 blocks, D 512, 24 x 128 heads, umT5-XXL 4096-d text); `reference-train` and
     /// `reference-infer` are the PyTorch reference's benchmark configs.

@@ -31,6 +31,12 @@ use crate::skeleton::{joint_index, JOINT_NAMES, NUM_SKELETON_JOINTS};
 /// Why a rig mapping could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum RigError {
+    /// A built-in profile name that does not exist.
+    #[error("unknown rig `{name}` (built in: {})", RigProfile::builtin_ref().iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", "))]
+    UnknownRig {
+        /// The name given.
+        name: String,
+    },
     /// A mapping file could not be read.
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
@@ -114,6 +120,12 @@ const BUILTIN: &[&str] = &[
 ];
 
 impl RigProfile {
+    /// Name, joints mapped, units and rest-frame entries, in one line (`wbwam motion rigs`).
+    pub fn summary(&self) -> String {
+        let units = self.units_to_m.map_or("inferred".to_string(), |u| format!("{u} m/unit"));
+        let mapped = self.joints.iter().flatten().count();
+        format!("{:<18} {:>2}/22 joints mapped, {units}, {} rest-frame entries", self.name, mapped, self.frames.len())
+    }
     /// Parse a profile from TOML text; `origin` names it in errors.
     pub fn from_toml(text: &str, origin: &Path) -> Result<RigProfile, RigError> {
         let f: ProfileFile =
@@ -171,6 +183,16 @@ impl RigProfile {
     /// A built-in profile by name.
     pub fn by_name(name: &str) -> Option<RigProfile> {
         RigProfile::builtin_ref().iter().find(|p| p.name == name).cloned()
+    }
+
+    /// The profile a user chose: a built-in one by name, else a mapping file, else `None` (detect
+    /// per file).
+    pub fn chosen(rig: Option<&str>, mapping: Option<&Path>) -> Result<Option<RigProfile>, RigError> {
+        match (rig, mapping) {
+            (Some(r), _) => Ok(Some(RigProfile::by_name(r).ok_or_else(|| RigError::UnknownRig { name: r.to_string() })?)),
+            (None, Some(m)) => Ok(Some(RigProfile::from_file(m)?)),
+            (None, None) => Ok(None),
+        }
     }
 
     /// Whether every joint this profile names exists in `bvh` (and its root matches, if required).

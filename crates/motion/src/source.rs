@@ -56,6 +56,18 @@ pub struct Loaded {
     pub notes: Vec<String>,
 }
 
+impl Loaded {
+    /// What was loaded, in one line and a line per note (`input` was read, `out` written).
+    pub fn summary(&self, input: &Path, out: &Path) -> String {
+        let m = &self.motion;
+        let mut s = format!("{} -> {}: rig {}, {} frames at {} fps ({:.2} s)", input.display(), out.display(), self.rig, m.frames(), m.fps, m.seconds());
+        for n in &self.notes {
+            s += &format!("\n  {n}");
+        }
+        s
+    }
+}
+
 /// A motion file format that maps into the canonical space.
 pub trait MotionSource: Send + Sync {
     /// Load `path` and canonicalize it at `fps`.

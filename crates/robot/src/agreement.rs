@@ -29,6 +29,15 @@ pub struct GroupAgreement {
     pub correlation: f64,
 }
 
+/// The groups as a text table (two-space indent), for reports.
+pub fn agreement_table(groups: &[GroupAgreement]) -> String {
+    let mut s = format!("  {:<6} {:>6} {:>10} {:>12}\n", "group", "joints", "|diff| deg", "correlation");
+    for g in groups {
+        s += &format!("  {:<6} {:>6} {:>10.2} {:>12.3}\n", g.group, g.joints, g.mean_abs_deg, g.correlation);
+    }
+    s
+}
+
 /// Pearson correlation of two equally long series; `None` when either is constant.
 pub fn pearson(a: &[f64], b: &[f64]) -> Option<f64> {
     let n = a.len().min(b.len());

@@ -72,6 +72,9 @@ pub enum PipelineError {
         /// What the operating system said.
         source: std::io::Error,
     },
+    /// The synthetic clips of the benchmark could not be written.
+    #[error(transparent)]
+    Write(#[from] wbwam_atomic::AtomicError),
     /// A folder input holds no motion file.
     #[error("{path}: no .bvh, .bvh.gz or .npz files")]
     NoFiles {
@@ -189,6 +192,27 @@ pub struct FolderReport {
     pub seconds: f64,
 }
 
+impl FolderReport {
+    /// Frames written and files that failed.
+    pub fn totals(&self) -> (usize, usize) {
+        let frames = self.files.iter().filter_map(|(_, r)| r.as_ref().ok()).sum();
+        (frames, self.files.iter().filter(|(_, r)| r.is_err()).count())
+    }
+
+    /// The folder's totals in one line, for reports (`out` is where the files went).
+    pub fn summary(&self, out: &Path) -> String {
+        let (frames, failed) = self.totals();
+        format!(
+            "{} files ({failed} failed) -> {}: {frames} frames in {:.1} s ({:.0} frames/s on {} threads)",
+            self.files.len(),
+            out.display(),
+            self.seconds,
+            frames as f64 / self.seconds,
+            rayon::current_num_threads()
+        )
+    }
+}
+
 /// Retargets every motion file of `input` in parallel into `out/STEM.EXT` (`ext`: `csv` or `npz`);
 /// a file that fails is reported and the others go on. `on_file` is called after each file.
 pub fn retarget_folder(input: &Path, out: &Path, ext: &str, spec: &RobotSpec, options: RetargetOptions, profile: Option<&RigProfile>, native: bool, on_file: &(dyn Fn() + Sync)) -> Result<FolderReport, PipelineError> {
@@ -215,32 +239,59 @@ pub fn retarget_folder(input: &Path, out: &Path, ext: &str, spec: &RobotSpec, op
     Ok(FolderReport { files, seconds: start.elapsed().as_secs_f64() })
 }
 
-/// Retargeting speed on the current rayon pool: frames, seconds end to end (read, canonicalize,
-/// IK, ground) and seconds in the IK alone, over `files` on the canonical path.
-pub fn bench_retarget(spec: &RobotSpec, files: &[PathBuf], profile: Option<&RigProfile>) -> Result<RetargetBench, PipelineError> {
-    let mut b = RetargetBench { frames: 0, total_seconds: 0.0, ik_seconds: 0.0 };
-    for f in files {
-        let t0 = Instant::now();
-        let loaded = load_motion(f, profile.cloned(), CANONICAL_FPS)?;
-        let human = human_from_canonical(&loaded.motion);
-        let t1 = Instant::now();
-        let done = Retargeter::new(spec, &spec.smplx_config, RetargetOptions::default())
-            .run(&human)
-            .map_err(|source| PipelineError::Retarget { path: f.clone(), source })?;
-        b.ik_seconds += t1.elapsed().as_secs_f64();
-        b.total_seconds += t0.elapsed().as_secs_f64();
-        b.frames += done.report.frames;
-    }
-    Ok(b)
+/// `wbwam bench --only retarget`: retargeting speed on one core, end to end (read, canonicalize,
+/// IK, ground) and IK alone, on the two LAFAN1 clips of `data/humanoid/lafan1_human_bvh`, else (no
+/// such folder) on two clips of the synthetic source written into `tmp`.
+pub fn bench_retarget(spec: &RobotSpec, data: &Path, tmp: &Path) -> Result<RetargetBench, PipelineError> {
+    let mut files = motion_files(&data.join("humanoid/lafan1_human_bvh")).unwrap_or_default();
+    let (what, profile) = if files.is_empty() {
+        files = wbwam_motion::synthetic::write_dataset(tmp, 0, 2, 20.0, 30.0)?;
+        ("synthetic (no LAFAN1 clips in the data folder)", None)
+    } else {
+        ("LAFAN1 dance1 + walk4", RigProfile::by_name("lafan1"))
+    };
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("a one-thread pool");
+    let mut b = RetargetBench { data: what.into(), frames: 0, total_seconds: 0.0, ik_seconds: 0.0 };
+    pool.install(|| {
+        for f in &files {
+            let t0 = Instant::now();
+            let loaded = load_motion(f, profile.clone(), CANONICAL_FPS)?;
+            let human = human_from_canonical(&loaded.motion);
+            let t1 = Instant::now();
+            let done = Retargeter::new(spec, &spec.smplx_config, RetargetOptions::default())
+                .run(&human)
+                .map_err(|source| PipelineError::Retarget { path: f.clone(), source })?;
+            b.ik_seconds += t1.elapsed().as_secs_f64();
+            b.total_seconds += t0.elapsed().as_secs_f64();
+            b.frames += done.report.frames;
+        }
+        Ok(b)
+    })
 }
 
 /// The figures of [`bench_retarget`].
-#[derive(Clone, Copy, Debug, serde::Serialize)]
+#[derive(Clone, Debug, serde::Serialize)]
 pub struct RetargetBench {
+    /// What was retargeted.
+    pub data: String,
     /// Frames retargeted.
     pub frames: usize,
     /// Seconds end to end.
     pub total_seconds: f64,
     /// Seconds in the IK (targets, both stages, both starts, report).
     pub ik_seconds: f64,
+}
+
+impl RetargetBench {
+    /// The figures as a text table, with GMR's for comparison; `cpu` names the machine.
+    pub fn table(&self, cpu: &str) -> String {
+        let (e2e, ik) = (self.frames as f64 / self.total_seconds, self.frames as f64 / self.ik_seconds);
+        format!(
+            "retargeting onto the G1, one core of {cpu}, data: {}\n\
+             \x20 end to end (read BVH, canonicalize, FK, two-stage IK, ground): {e2e:>7.0} frames/s ({} frames in {:.2} s)\n\
+             \x20 IK alone (targets, both stages, both starts, report):          {ik:>7.0} frames/s\n\
+             \x20 GMR for comparison: 35-45 fps (i9-13900K) and 60-70 (Threadripper 7960X) per its README; its IK loop alone 156-230 frames/s on one core of this machine type\n",
+            self.data, self.frames, self.total_seconds
+        )
+    }
 }

@@ -179,6 +179,17 @@ pub struct RetargetReport {
 }
 
 impl RetargetReport {
+    /// Speed and solver figures in one line, for a retarget that took `seconds` on one core.
+    pub fn speed_line(&self, seconds: f64) -> String {
+        format!(
+            "{} frames in {seconds:.2} s ({:.0} frames/s, one core), {:.1} IK steps per frame, {} fresh starts taken",
+            self.frames,
+            self.frames as f64 / seconds,
+            self.mean_ik_steps,
+            self.restarts
+        )
+    }
+
     /// The quality figures in one line, for reports.
     pub fn quality_line(&self) -> String {
         format!(

@@ -40,6 +40,16 @@ fn frames_per_second(mode: ObsMode, frames: usize) -> Result<f64, EvalError> {
     Ok(frames as f64 / t.elapsed().as_secs_f64())
 }
 
+/// The figures as a text table with the machine's core count.
+pub fn table(figures: &[Figure]) -> String {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut s = format!("wbwam sim bench (one thread, LP_NUM_THREADS=1; {cores} cores on this machine)\n");
+    for f in figures {
+        s += &format!("{:<48} {:>10.1} {}\n", f.name, f.value, f.unit);
+    }
+    s
+}
+
 /// Runs the benchmark; `frames` control frames per environment figure.
 pub fn run(frames: usize) -> Result<Vec<Figure>, EvalError> {
     let mut out = Vec::new();

@@ -118,6 +118,32 @@ pub struct DemoReport {
     pub bytes: u64,
 }
 
+impl DemoReport {
+    /// Throughput, the expert's success rate and the dataset's size, for reports.
+    pub fn summary(&self, task: TaskKind) -> String {
+        let minutes = self.frames as f64 / 30.0 / 60.0;
+        format!(
+            "{}: {} demonstrations ({} frames, {minutes:.1} min of motion) in {:.1} s with {} workers: {:.1} demonstrations/min ({} episodes simulated), {:.0} frames/s\n\
+             expert success {}/{} seeds ({:.1} %), {} failed episodes not written; dataset {:.1} MB ({:.1} MB per 100 episodes) at {}",
+            task.name(),
+            self.episodes,
+            self.frames,
+            self.seconds,
+            self.jobs,
+            self.episodes as f64 / self.seconds * 60.0,
+            self.simulated,
+            self.frames as f64 / self.seconds,
+            self.episodes,
+            self.attempted,
+            100.0 * self.episodes as f64 / self.attempted.max(1) as f64,
+            self.failed,
+            self.bytes as f64 / 1e6,
+            self.bytes as f64 / 1e6 * 100.0 / self.episodes as f64,
+            self.root.display()
+        )
+    }
+}
+
 struct Staged {
     record: EpisodeRecord,
 }

@@ -76,6 +76,17 @@ pub enum EvalError {
         /// What is wrong.
         reason: Box<crate::demos::DemoError>,
     },
+    /// More rollouts asked for than there are committed evaluation states.
+    #[error("at most {max} rollouts per task (the committed evaluation states), not {asked}")]
+    TooManyRollouts {
+        /// Rollouts asked for.
+        asked: usize,
+        /// [`crate::task::EVAL_STATES`].
+        max: usize,
+    },
+    /// A picture could not be composed or written.
+    #[error(transparent)]
+    Picture(#[from] wbwam_viz::VizError),
     /// A replay dataset holds no demonstrations.
     #[error("{dir} holds no demonstrations to replay")]
     NothingToReplay {
@@ -525,4 +536,69 @@ pub fn summary_table(rows: &[TaskSummary]) -> String {
         );
     }
     out
+}
+
+/// Evaluates the policy `spec` ([`agent_from_spec`]) on the first `rollouts` committed states of
+/// `task`: one egocentric MP4 per rollout in `out/TASK/` when `video`, and `rollouts-POLICY.json`
+/// there; returns the task's summary. `progress` gets the policy's name and the rollouts done.
+pub fn evaluate_policy(task: TaskKind, rollouts: usize, spec: &str, replan_every: usize, out: &Path, video: bool, progress: &dyn Fn(&str, usize)) -> Result<TaskSummary, EvalError> {
+    if rollouts > crate::task::EVAL_STATES {
+        return Err(EvalError::TooManyRollouts { asked: rollouts, max: crate::task::EVAL_STATES });
+    }
+    let (mut agent, name) = agent_from_spec(task, spec)?;
+    let mut env = Env::new(task, if video { crate::env::ObsMode::Rgb } else { crate::env::ObsMode::State })?;
+    let dir = out.join(task.name());
+    std::fs::create_dir_all(&dir).map_err(|source| EvalError::Io { path: dir.clone(), source })?;
+    let videos = video.then_some((dir.as_path(), name.as_str()));
+    let results = evaluate_task(&mut env, agent.as_mut(), rollouts, replan_every, videos, &|n| progress(&name, n))?;
+    write_json(&dir.join(format!("rollouts-{}.json", file_safe(&name))), &results)?;
+    Ok(summarize(task, &name, &results))
+}
+
+/// Writes `eval-POLICY.json` (the summaries of one policy's tasks) into `out`; returns its path.
+pub fn write_summaries(out: &Path, summaries: &[TaskSummary]) -> Result<PathBuf, EvalError> {
+    let policy = summaries.first().map_or("none", |s| s.policy.as_str());
+    let path = out.join(format!("eval-{}.json", file_safe(policy)));
+    write_json(&path, summaries)?;
+    Ok(path)
+}
+
+/// Pretty JSON written atomically.
+fn write_json<T: Serialize + ?Sized>(path: &Path, value: &T) -> Result<(), EvalError> {
+    let io = |source| EvalError::Io { path: path.to_path_buf(), source };
+    let bytes = serde_json::to_vec_pretty(value).map_err(|e| io(std::io::Error::other(e)))?;
+    wbwam_atomic::write(path, &bytes).map_err(|e| io(e.source))
+}
+
+/// The expert's pictures of one seed written into `out`: `ego.png` (the egocentric view) and
+/// `filmstrip.png` (the task's overview camera); returns the episode's scoring line.
+pub fn write_expert_views(task: TaskKind, seed: u64, out: &Path) -> Result<String, EvalError> {
+    use wbwam_viz::grid::{image_grid, Tile};
+    let pictures = expert_pictures(task, seed, 45, (320, 240))?;
+    std::fs::create_dir_all(out).map_err(|source| EvalError::Io { path: out.to_path_buf(), source })?;
+    let ego_size = (IMAGE_SIZE as u32, IMAGE_SIZE as u32);
+    for (name, frames, (width, height), columns) in [("ego.png", &pictures.ego, ego_size, 6), ("filmstrip.png", &pictures.overview, (320, 240), 5)] {
+        let tiles: Vec<Tile> = frames.iter().map(|(t, rgb)| Tile { rgb, width, height, label: format!("{t:.1} s") }).collect();
+        wbwam_viz::save_png(&image_grid(&tiles, columns)?, &out.join(name))?;
+    }
+    let e = &pictures.evaluation;
+    let reached: Vec<String> = task
+        .milestones()
+        .iter()
+        .zip(&e.milestones.reached)
+        .map(|((n, _), r)| r.map_or(format!("{n} not reached"), |t| format!("{n} at {t:.1} s")))
+        .collect();
+    Ok(format!("{} seed {seed}: {} / {} points ({}){}", task.name(), e.points, task.max_points(), reached.join(", "), if e.fell { ", fell" } else { "" }))
+}
+
+/// Writes the self-contained MJCF of `task`'s scene at `seed` to `out` (creating its folder);
+/// returns the seed's instruction.
+pub fn write_scene(task: TaskKind, seed: u64, out: &Path) -> Result<String, EvalError> {
+    let layout = crate::task::Layout::new(&InitState::from_seed(task, seed));
+    let xml = crate::scene::build_scene(&layout.scene).map_err(SimError::from)?;
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| EvalError::Io { path: dir.to_path_buf(), source })?;
+    }
+    wbwam_atomic::write(out, xml.as_bytes()).map_err(|e| EvalError::Io { path: e.path, source: e.source })?;
+    Ok(layout.instruction)
 }

@@ -53,7 +53,7 @@ impl Normalizer {
         let future_scale = match target {
             FutureTarget::Absolute => std.clone(),
             FutureTarget::Delta => {
-                let mut sampler = WindowSampler::new(corpus, indices, seed ^ 0xDE17A).map_err(|e| Stage1Error::Corpus(e.to_string()))?;
+                let mut sampler = WindowSampler::new(corpus, indices, seed ^ 0xDE17A)?;
                 let mut sq = vec![0.0f64; POSE_DIM];
                 for _ in 0..DELTA_SCALE_WINDOWS {
                     let w = sampler.sample().poses;
@@ -132,15 +132,14 @@ pub struct TextTable {
 impl TextTable {
     /// Opens the cache of `encoder` beside the corpus and resolves every sequence's texts.
     pub fn open(corpus: &Corpus, encoder: &str) -> Result<TextTable> {
-        let cache = TextCache::open(corpus.dir(), encoder).map_err(|e| Stage1Error::Text(e.to_string()))?;
-        let empty = cache.row("").ok_or_else(|| Stage1Error::Text(format!("{}: no row for the empty string", cache.dir().display())))?;
+        let cache = TextCache::open(corpus.dir(), encoder)?;
+        let missing = |what: String| Stage1Error::TextMissing { cache: cache.dir().to_path_buf(), what };
+        let empty = cache.row("").ok_or_else(|| missing("no row for the empty string".into()))?;
         let mut rows = Vec::with_capacity(corpus.sequences().len());
         for e in corpus.sequences() {
             let mut r = Vec::with_capacity(e.texts.len());
             for t in &e.texts {
-                r.push(cache.row(t).ok_or_else(|| {
-                    Stage1Error::Text(format!("{}: text {t:?} of sequence {} is not cached (the cache is older than the corpus)", cache.dir().display(), e.id))
-                })?);
+                r.push(cache.row(t).ok_or_else(|| missing(format!("text {t:?} of sequence {} is not cached (the cache is older than the corpus)", e.id)))?);
             }
             rows.push(r);
         }

@@ -153,7 +153,7 @@ impl Stage1Config {
     pub fn parse(text: &str, path: &Path) -> Result<Stage1Config> {
         let err = |message: String| Stage1Error::Config { path: path.to_path_buf(), message };
         let c: Stage1Config = toml::from_str(text).map_err(|e| err(e.to_string()))?;
-        c.model_config().map_err(err)?;
+        c.model_config().map_err(|source| Stage1Error::Model { path: path.to_path_buf(), source })?;
         if c.train.batch == 0 || c.train.steps == 0 {
             return Err(err("train.batch and train.steps must be positive".into()));
         }
@@ -163,24 +163,57 @@ impl Stage1Config {
         Ok(c)
     }
 
+    /// The main job's config (`wbwam demo`): `preset` for `steps` steps of batch 32 on `corpus`, four
+    /// held-out checks, no intermediate checkpoints, the run in `out`.
+    pub fn demo(preset: &str, corpus: &Path, steps: u64, out: &Path) -> Result<Stage1Config> {
+        let toml = format!(
+            "[model]\npreset = {preset:?}\n[data]\ncorpus = {:?}\n[train]\nsteps = {steps}\nbatch = 32\nlr = 1e-3\neval_every = {}\neval_windows = 64\ncheckpoint_every = 0\nout = {:?}\n",
+            corpus.to_string_lossy(),
+            (steps / 4).max(1),
+            out.to_string_lossy()
+        );
+        Self::parse(&toml, Path::new("<built-in demo config>"))
+    }
+
     /// The model config: the preset with the overrides applied.
-    pub fn model_config(&self) -> std::result::Result<MotionExpertConfig, String> {
+    pub fn model_config(&self) -> std::result::Result<MotionExpertConfig, ModelConfigError> {
         resolve_model(&self.model.preset, &self.model.overrides)
     }
 }
 
+/// Why `[model]` does not make a model config.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelConfigError {
+    /// The preset is unknown.
+    #[error(transparent)]
+    Preset(#[from] wbwam_models::ModelsError),
+    /// An override names no field of the model config.
+    #[error("model.{field} is not a model field (fields: {})", fields.join(", "))]
+    NotAField {
+        /// The override's key.
+        field: String,
+        /// The fields there are.
+        fields: Vec<String>,
+    },
+    /// An override has the wrong type.
+    #[error("model: {0}")]
+    Value(#[from] toml::de::Error),
+    /// The preset could not be turned into a table (a bug).
+    #[error("model: {0}")]
+    Table(#[from] toml::ser::Error),
+}
+
 /// A preset with field overrides; unknown fields and wrong types are errors.
-pub fn resolve_model(preset: &str, overrides: &toml::Table) -> std::result::Result<MotionExpertConfig, String> {
-    let base = MotionExpertConfig::preset(preset)
-        .ok_or_else(|| format!("unknown model preset {preset:?} (known: {})", wbwam_models::motion_expert::PRESETS.join(", ")))?;
-    let mut table = toml::Table::try_from(&base).map_err(|e| e.to_string())?;
+pub fn resolve_model(preset: &str, overrides: &toml::Table) -> std::result::Result<MotionExpertConfig, ModelConfigError> {
+    let base = MotionExpertConfig::named(preset)?;
+    let mut table = toml::Table::try_from(&base)?;
     for (k, v) in overrides {
         if !table.contains_key(k) {
-            return Err(format!("model.{k} is not a model field (fields: {})", table.keys().cloned().collect::<Vec<_>>().join(", ")));
+            return Err(ModelConfigError::NotAField { field: k.clone(), fields: table.keys().cloned().collect() });
         }
         table.insert(k.clone(), v.clone());
     }
-    table.try_into().map_err(|e: toml::de::Error| format!("model: {e}"))
+    Ok(table.try_into()?)
 }
 
 #[cfg(test)]

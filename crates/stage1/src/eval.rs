@@ -91,6 +91,11 @@ impl EvalReport {
         self.rows.iter().find(|r| r.method == method)
     }
 
+    /// The headline pair: the model's first row (its first step count) and Static.
+    pub fn headline(&self) -> Option<(&MethodRow, &MethodRow)> {
+        Some((self.rows.iter().find(|r| r.method.starts_with("Motion Expert"))?, self.row("Static")?))
+    }
+
     /// A Markdown table.
     pub fn table(&self) -> String {
         let mut s = format!(
@@ -304,4 +309,30 @@ mod tests {
         let want = (1..=32).map(|k| 2.0 * k as f64).sum::<f64>() / 32.0 / 21.0;
         assert!((mpjre_degrees(&st, fut) - want).abs() < 1e-2);
     }
+}
+
+/// A checkpoint's evaluation: the table, the step it was taken at and the corpus it ran on.
+pub struct CheckpointEval {
+    /// The MPJRE table.
+    pub report: EvalReport,
+    /// Optimizer steps of the checkpoint.
+    pub step: u64,
+    /// The corpus evaluated on.
+    pub corpus: std::path::PathBuf,
+}
+
+/// Evaluates the checkpoint in `dir` on `corpus` (default: the one it was trained on);
+/// `progress(total, done)` follows the samples drawn.
+pub fn evaluate_checkpoint(dir: &std::path::Path, corpus: Option<&std::path::Path>, opts: &EvalOptions, progress: &mut dyn FnMut(usize, usize)) -> crate::Result<CheckpointEval> {
+    let ck = crate::checkpoint::load(dir)?;
+    let corpus_dir = corpus.map(std::path::Path::to_path_buf).unwrap_or_else(|| ck.state.corpus.clone());
+    let c = Corpus::open(&corpus_dir)?;
+    let text = TextTable::open(&c, &ck.state.encoder)?;
+    let total = heldout_windows(&c, opts.stride, opts.max_windows).len() * opts.steps.len() * opts.noise_scales.len();
+    let mut done = 0;
+    let report = evaluate(&ck.model, &ck.store, &c, &text, &ck.normalizer, opts, &mut |n| {
+        done += n;
+        progress(total, done);
+    });
+    Ok(CheckpointEval { report, step: ck.state.step, corpus: corpus_dir })
 }

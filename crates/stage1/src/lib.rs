@@ -39,12 +39,51 @@ pub enum Stage1Error {
         /// What is wrong.
         message: String,
     },
-    /// The corpus could not be opened or sampled.
+    /// The `[model]` section does not make a model config.
+    #[error("{path}: {source}")]
+    Model {
+        /// The config file (or `[model]` for a config built in memory).
+        path: PathBuf,
+        /// What is wrong.
+        source: crate::config::ModelConfigError,
+    },
+    /// The corpus could not be opened.
     #[error("corpus: {0}")]
-    Corpus(String),
-    /// The text embeddings are missing or stale.
+    Corpus(#[from] wbwam_corpus::store::StoreError),
+    /// The corpus could not be sampled.
+    #[error("corpus: {0}")]
+    Sampler(#[from] wbwam_corpus::sampler::SamplerError),
+    /// The training subset holds no sequence.
+    #[error("corpus: {dir}: subset {subset} % is empty (subsets: {subsets:?})")]
+    EmptySubset {
+        /// The corpus.
+        dir: PathBuf,
+        /// The subset asked for.
+        subset: u32,
+        /// The subsets the corpus was built with.
+        subsets: Vec<u32>,
+    },
+    /// The text embeddings could not be opened.
     #[error("text embeddings: {0}\n  (run `wbwam text embed --corpus DIR` first)")]
-    Text(String),
+    Text(#[from] wbwam_text::TextError),
+    /// A text of the corpus has no row in the cache.
+    #[error("text embeddings: {cache}: {what}\n  (run `wbwam text embed --corpus DIR` first)")]
+    TextMissing {
+        /// The cache folder.
+        cache: PathBuf,
+        /// Which text, of which sequence.
+        what: String,
+    },
+    /// The encoder's token width is not the model's.
+    #[error("text embeddings: encoder {encoder} gives {dim}-d tokens, the model expects text_dim = {expected}")]
+    TextDim {
+        /// The encoder.
+        encoder: String,
+        /// Its token width.
+        dim: usize,
+        /// The model's `text_dim`.
+        expected: usize,
+    },
     /// A picture could not be drawn or written.
     #[error(transparent)]
     Picture(#[from] wbwam_viz::VizError),

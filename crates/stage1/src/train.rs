@@ -50,6 +50,17 @@ pub struct HeldoutReport {
     pub mpjre: EvalReport,
 }
 
+impl HeldoutReport {
+    /// The check in one line (model at H32 beside Static), when the table has both rows.
+    pub fn summary(&self) -> Option<String> {
+        let (m, s) = self.mpjre.headline()?;
+        Some(format!(
+            "step {:>6}: held-out loss {:.4}, MPJRE H32 {:.2} deg (Static {:.2}, {:+.1} %) on {} windows",
+            self.step, self.heldout_loss, m.h32, s.h32, m.reduction_h32, self.mpjre.windows
+        ))
+    }
+}
+
 /// What the loop reports as it goes.
 pub enum Event<'a> {
     /// After every step.
@@ -92,17 +103,17 @@ fn step_rng(seed: u64, step: u64) -> InitRng {
 impl<'c> Trainer<'c> {
     /// A fresh run, or the continuation of the checkpoint in `resume`.
     pub fn new(config: &Stage1Config, corpus: &'c Corpus, resume: Option<&Path>) -> Result<Trainer<'c>> {
-        let mc = config.model_config().map_err(|message| Stage1Error::Config { path: PathBuf::from("[model]"), message })?;
+        let mc = config.model_config().map_err(|source| Stage1Error::Model { path: PathBuf::from("[model]"), source })?;
         let text = TextTable::open(corpus, &config.data.encoder)?;
         if text.dim() != mc.text_dim {
-            return Err(Stage1Error::Text(format!("encoder {} gives {}-d tokens, the model expects text_dim = {}", text.encoder(), text.dim(), mc.text_dim)));
+            return Err(Stage1Error::TextDim { encoder: text.encoder().to_string(), dim: text.dim(), expected: mc.text_dim });
         }
         let train_idx = corpus.subset(config.data.subset);
         if train_idx.is_empty() {
-            return Err(Stage1Error::Corpus(format!("{}: subset {} % is empty (subsets: {:?})", corpus.dir().display(), config.data.subset, corpus.info().subset_percents)));
+            return Err(Stage1Error::EmptySubset { dir: corpus.dir().to_path_buf(), subset: config.data.subset, subsets: corpus.info().subset_percents.clone() });
         }
         let t = &config.train;
-        let mut sampler = WindowSampler::new(corpus, &train_idx, t.seed).map_err(|e| Stage1Error::Corpus(e.to_string()))?;
+        let mut sampler = WindowSampler::new(corpus, &train_idx, t.seed)?;
         let mut store = ParamStore::new();
         let model = MotionExpert::new(mc, &mut store);
         let (opt, normalizer, step, windows_drawn) = match resume {

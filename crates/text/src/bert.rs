@@ -158,6 +158,15 @@ impl Weights<'_> {
 }
 
 impl BertEncoder {
+    /// The encoder of the folder `model_dir`, or (`None`) all-MiniLM-L6-v2, fetched into the
+    /// default cache when it is not there yet.
+    pub fn load_or_fetch(model_dir: Option<&Path>) -> Result<BertEncoder, TextError> {
+        match model_dir {
+            Some(d) => BertEncoder::load(d),
+            None => BertEncoder::load(&crate::fetch::fetch_minilm(&crate::fetch::default_cache_root())?),
+        }
+    }
+
     /// Load the model folder `model_dir` (see the module doc). The encoder's [`TextEncoder::name`]
     /// is the folder's name with characters outside `A-Z a-z 0-9 . _ -` replaced by `_`
     /// (`all-MiniLM-L6-v2` for [`crate::fetch_minilm`]'s folder); [`Self::with_name`] sets another.

@@ -111,6 +111,25 @@ pub struct TextCacheSummary {
     pub encode_seconds: f64,
 }
 
+impl TextCacheSummary {
+    /// What was written, in one line for reports.
+    pub fn summary(&self) -> String {
+        format!(
+            "{}: {} unique texts (empty string included) of {} sequences ({} without text, {} text entries), \
+             {} at the {MAX_TEXT_TOKENS}-token limit; {MAX_TEXT_TOKENS} x {} floats per text; {:.1} s ({:.0} texts/s)",
+            self.dir.display(),
+            self.unique_texts,
+            self.sequences,
+            self.sequences_without_text,
+            self.text_occurrences,
+            self.at_max_tokens,
+            self.dim,
+            self.encode_seconds,
+            self.unique_texts as f64 / self.encode_seconds.max(1e-9)
+        )
+    }
+}
+
 /// Encode every unique text of the corpus at `corpus_dir` (plus the empty string) with `encoder`
 /// and write the cache `<corpus_dir>/text-embeddings/<encoder name>/`, replacing an older one
 /// atomically. `progress(done, total)` is called after each chunk of texts.

@@ -106,6 +106,13 @@ pub struct CorpusSummary {
     pub sources: BTreeMap<String, SourceSummary>,
 }
 
+impl CorpusSummary {
+    /// The totals in one line, for reports (`dir` is the corpus).
+    pub fn summary(&self, dir: &std::path::Path) -> String {
+        format!("corpus {}: {} sequences, {} frames, {:.3} h ({} held out)", dir.display(), self.sequences, self.frames, self.hours, self.heldout.sequences)
+    }
+}
+
 /// One shard in `meta/info.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ShardInfo {
