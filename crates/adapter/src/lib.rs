@@ -148,6 +148,9 @@ pub enum AdapterError {
         /// Step.
         step: u64,
     },
+    /// `metrics.jsonl` could not be written.
+    #[error(transparent)]
+    Metrics(#[from] wbwam_engine::run_log::MetricsError),
     /// A robot motion file could not be read, or a human one retargeted.
     #[error(transparent)]
     Pipeline(#[from] wbwam_robot::pipeline::PipelineError),

@@ -14,6 +14,7 @@ use serde::Serialize;
 use wbwam_corpus::split::Split;
 use wbwam_engine::optim::{clip_grad_norm, AdamW};
 use wbwam_engine::params::ParamStore;
+use wbwam_engine::run_log::MetricsLog;
 use wbwam_models::adapter::{Adapter, AdapterActs, AdapterConfig, AdapterScratch};
 use wbwam_models::flow::mse_with_grad;
 use wbwam_models::init::InitRng;
@@ -37,20 +38,7 @@ pub fn cosine_lr(lr: f32, step: u64, steps: u64) -> f32 {
     (lr as f64 * 0.5 * (1.0 + (std::f64::consts::PI * phase).cos())) as f32
 }
 
-/// One optimizer step's figures (a line of `metrics.jsonl`).
-#[derive(Clone, Debug, Serialize)]
-pub struct StepReport {
-    /// Steps done after this one.
-    pub step: u64,
-    /// Normalized MSE of the batch.
-    pub loss: f32,
-    /// Learning rate used.
-    pub lr: f32,
-    /// Gradient norm before clipping.
-    pub grad_norm: f32,
-    /// Steps per second so far.
-    pub steps_per_s: f64,
-}
+pub use wbwam_engine::run_log::StepReport;
 
 /// A held-out check (a line of `metrics.jsonl`).
 #[derive(Clone, Debug, Serialize)]
@@ -131,14 +119,6 @@ fn step_rng(seed: u64, step: u64) -> InitRng {
     InitRng::new(seed ^ (step + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15))
 }
 
-/// Appends one JSON line to `path`.
-fn append_jsonl(path: &Path, value: &impl Serialize) -> Result<()> {
-    use std::io::Write;
-    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io_err(path))?;
-    let line = serde_json::to_string(value).expect("reports serialize");
-    writeln!(f, "{line}").map_err(io_err(path))
-}
-
 /// The fixed held-out frames of the checks: raw joint states, raw poses and normalized poses.
 struct HeldoutSet {
     dof: Vec<f32>,
@@ -181,10 +161,7 @@ pub fn train(pairs: &PairSet, robot: &str, config: &TrainConfig, out: &Path, on_
     let train_frames = pairs.nonempty_frames(Split::Train)?;
     let heldout_frames = pairs.nonempty_frames(Split::Heldout)?;
     std::fs::create_dir_all(out).map_err(io_err(out))?;
-    let metrics = out.join("metrics.jsonl");
-    if metrics.exists() {
-        std::fs::remove_file(&metrics).map_err(io_err(&metrics))?;
-    }
+    let metrics = MetricsLog::fresh(&out.join("metrics.jsonl"))?;
 
     let normalizer = Normalizer::fit(pairs, &train_frames);
     let mut store = ParamStore::new();
@@ -225,11 +202,11 @@ pub fn train(pairs: &PairSet, robot: &str, config: &TrainConfig, out: &Path, on_
         final_loss = loss;
         let done = step + 1;
         let report = StepReport { step: done, loss, lr, grad_norm, steps_per_s: done as f64 / started.elapsed().as_secs_f64().max(1e-9) };
-        append_jsonl(&metrics, &report)?;
+        metrics.append(&report)?;
         on_event(Event::Step(&report));
         if (config.eval_every > 0 && done % config.eval_every == 0) || done == config.steps {
             let h = heldout.check(done, &model, &store, &normalizer);
-            append_jsonl(&metrics, &h)?;
+            metrics.append(&h)?;
             on_event(Event::Heldout(&h));
             last_check = Some(h);
         }
@@ -262,6 +239,6 @@ pub fn train(pairs: &PairSet, robot: &str, config: &TrainConfig, out: &Path, on_
         heldout: last_check.expect("the last step runs a check"),
         seconds: started.elapsed().as_secs_f64(),
         checkpoint: ck_dir,
-        metrics,
+        metrics: metrics.path().to_path_buf(),
     })
 }

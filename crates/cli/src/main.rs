@@ -130,7 +130,7 @@ enum BenchSet {
     Engine,
     /// Retargeting human motion onto the G1 (one core).
     Retarget,
-    /// Both.
+    /// All three.
     All,
 }
 
@@ -413,22 +413,11 @@ fn inspect(dir: &Path, preview: Option<&Path>) -> Result<()> {
 /// The Motion Expert benchmarks of the reference protocol (`../shared/reference/README.md`):
 /// train ms/step for `small` and the reference TRAIN config, 4-step sampling for INFER and `paper`.
 fn bench_engine(json: bool) -> Result<()> {
-    use wbwam_models::bench::{bench_sample, bench_train};
     let threads = rayon::current_num_threads();
-    let mut out = serde_json::Map::new();
     println!("Motion Expert engine, fp32, {threads} threads of {} (reference protocol: medians after warm-ups):", cpu_model());
-    for (key, name) in [("train_small", "small"), ("train_reference", "reference-train")] {
-        let r = bench_train(name, threads, 64, 3, 20)?;
-        println!("  {}", r.summary());
-        out.insert(key.into(), serde_json::to_value(&r)?);
-    }
-    for (key, name) in [("infer", "reference-infer"), ("paper", "paper")] {
-        let r = bench_sample(name, threads, 1, 4, 2, 10)?;
-        println!("  {}", r.summary());
-        out.insert(key.into(), serde_json::to_value(&r)?);
-    }
+    let b = wbwam_models::bench::EngineBench::run(threads, &mut |line| println!("  {line}"))?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::Value::Object(out))?);
+        println!("{}", serde_json::to_string_pretty(&b)?);
     }
     Ok(())
 }

@@ -269,9 +269,9 @@ impl CorpusConfig {
     }
 
     /// The config of a folder written by `wbwam_motion::synthetic::write_dataset`: its BVH files
-    /// and `texts.tsv`, default filters.
+    /// (`.bvh`, `.bvh.gz`) and `texts.tsv`, default filters.
     pub fn synthetic_folder(dir: &Path) -> CorpusConfig {
-        let source = SourceConfig::synthetic(vec![dir.join("*.bvh").to_string_lossy().into_owned()], Some(dir.join("texts.tsv")));
+        let source = SourceConfig::synthetic(vec![dir.join("*.bvh*").to_string_lossy().into_owned()], Some(dir.join("texts.tsv")));
         CorpusConfig { root: Some(dir.to_path_buf()), filters: Filters::default(), sources: vec![source] }
     }
 

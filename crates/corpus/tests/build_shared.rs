@@ -7,31 +7,13 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use wbwam_corpus::build::{build, ShardSpec};
-use wbwam_corpus::config::{CaptureRule, CorpusConfig, Filters, Format, SourceConfig, TextSource};
+use wbwam_corpus::config::CorpusConfig;
 use wbwam_corpus::report::StatsTable;
 use wbwam_corpus::split::Split;
 use wbwam_corpus::store::{merge_corpora, Corpus};
 
 fn synth_config(dir: &Path) -> CorpusConfig {
-    CorpusConfig {
-        root: Some(dir.to_path_buf()),
-        filters: Filters::default(),
-        sources: vec![SourceConfig {
-            name: "synthetic".into(),
-            paths: vec![dir.join("*.bvh*").to_string_lossy().into_owned()],
-            format: Format::Bvh,
-            rig: Some(wbwam_motion::synthetic::SYNTH_RIG.into()),
-            mapping: None,
-            robot: None,
-            layout: None,
-            adapter: None,
-            fps: None,
-            text: TextSource::Tsv,
-            text_path: Some(dir.join("texts.tsv")),
-            capture: Some(CaptureRule::File),
-            weight: 1.0,
-        }],
-    }
+    CorpusConfig::synthetic_folder(dir)
 }
 
 /// Every file under `dir`, relative path -> bytes.

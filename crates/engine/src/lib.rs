@@ -15,4 +15,5 @@ pub mod optim;
 pub mod parallel;
 pub mod params;
 pub mod rope;
+pub mod run_log;
 pub mod simd;

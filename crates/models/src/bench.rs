@@ -298,3 +298,30 @@ mod tests {
         assert!(bench_train("nope", 1, 1, 0, 1).is_err());
     }
 }
+
+/// The reference protocol's four figures (`wbwam bench --only engine`): train ms/step of `small`
+/// and of the reference TRAIN config (batch 64, 3 warm-ups, 20 steps), 4-step sampling of
+/// `reference-infer` and `paper` (batch 1, 2 warm-ups, 10 samples), on `threads` threads.
+#[derive(Clone, Debug, Serialize)]
+pub struct EngineBench {
+    /// `small`, one training step.
+    pub train_small: TrainBench,
+    /// `reference-train`, one training step.
+    pub train_reference: TrainBench,
+    /// `reference-infer`, one 4-step sample.
+    pub infer: SampleBench,
+    /// `paper`, one 4-step sample.
+    pub paper: SampleBench,
+}
+
+impl EngineBench {
+    /// Runs the four benches (minutes on a 2-core machine), passing each figure's summary line to
+    /// `report` as it is measured.
+    pub fn run(threads: usize, report: &mut dyn FnMut(String)) -> Result<EngineBench, crate::ModelsError> {
+        let mut train = |name| bench_train(name, threads, 64, 3, 20).inspect(|b| report(b.summary()));
+        let (train_small, train_reference) = (train("small")?, train("reference-train")?);
+        let mut sample = |name| bench_sample(name, threads, 1, 4, 2, 10).inspect(|b| report(b.summary()));
+        let (infer, paper) = (sample("reference-infer")?, sample("paper")?);
+        Ok(EngineBench { train_small, train_reference, infer, paper })
+    }
+}

@@ -34,9 +34,6 @@ use crate::skeleton::{self, NUM_SKELETON_JOINTS, POSE_DIM};
 /// Errors of npz reading and writing; every variant names the file, and the array where one is involved.
 #[derive(Debug, thiserror::Error)]
 pub enum NpzError {
-    /// The file could not be written atomically.
-    #[error(transparent)]
-    Write(#[from] wbwam_atomic::AtomicError),
     /// Opening, creating, writing or renaming the file failed.
     #[error("{}: {source}", .path.display())]
     Io {
@@ -141,8 +138,13 @@ impl NpzReader {
         self.archive.array_names().any(|n| n == name)
     }
 
-    /// Read numeric array `name` as f64 in C order.
-    pub fn read_f64(&mut self, name: &str) -> Result<NpzArray, NpzError> {
+    /// Array `name` in C order with its shape: `read` turns the member (and its dtype) into its
+    /// values in stored order.
+    fn read_array<T: Clone>(
+        &mut self,
+        name: &str,
+        read: impl FnOnce(At<'_>, NpyFile<npyz::zip::read::ZipFile<'_>>, &DType) -> Result<Vec<T>, NpzError>,
+    ) -> Result<(Vec<T>, Vec<usize>), NpzError> {
         if !self.contains(name) {
             return Err(NpzError::Missing { path: self.path.clone(), array: name.to_owned(), found: self.names() });
         }
@@ -151,29 +153,37 @@ impl NpzReader {
         let shape = at.shape_of(npy.shape())?;
         let (order, strides) = (npy.order(), npy.strides().to_vec());
         let dtype = npy.dtype();
-        let DType::Plain(ts) = &dtype else {
-            return Err(at.dtype(&dtype, "a numeric dtype"));
-        };
-        let size = ts.num_bytes().unwrap_or(0);
-        let stored: Vec<f64> = match (ts.type_char(), size) {
-            (TypeChar::Float, 4) => at.values::<f32>(npy)?.into_iter().map(f64::from).collect(),
-            (TypeChar::Float, 8) => at.values::<f64>(npy)?,
-            (TypeChar::Int, 1) => at.values::<i8>(npy)?.into_iter().map(f64::from).collect(),
-            (TypeChar::Int, 2) => at.values::<i16>(npy)?.into_iter().map(f64::from).collect(),
-            (TypeChar::Int, 4) => at.values::<i32>(npy)?.into_iter().map(f64::from).collect(),
-            // Integer arrays in motion files are counts and ids, far below 2^53: the cast is exact.
-            (TypeChar::Int, 8) => at.values::<i64>(npy)?.into_iter().map(|v| v as f64).collect(),
-            (TypeChar::Uint, 1) => at.values::<u8>(npy)?.into_iter().map(f64::from).collect(),
-            (TypeChar::Uint, 2) => at.values::<u16>(npy)?.into_iter().map(f64::from).collect(),
-            (TypeChar::Uint, 4) => at.values::<u32>(npy)?.into_iter().map(f64::from).collect(),
-            (TypeChar::Uint, 8) => at.values::<u64>(npy)?.into_iter().map(|v| v as f64).collect(),
-            (TypeChar::Bool, 1) => at.values::<bool>(npy)?.into_iter().map(|b| if b { 1.0 } else { 0.0 }).collect(),
-            _ => return Err(at.dtype(&dtype, "f4, f8, an integer or bool")),
-        };
+        let stored = read(at, npy, &dtype)?;
         let data = match order {
             npyz::Order::Fortran if shape.len() > 1 => to_c_order(&stored, &shape, &strides),
             _ => stored,
         };
+        Ok((data, shape))
+    }
+
+    /// Read numeric array `name` as f64 in C order.
+    pub fn read_f64(&mut self, name: &str) -> Result<NpzArray, NpzError> {
+        let (data, shape) = self.read_array(name, |at, npy, dtype| {
+            let DType::Plain(ts) = dtype else {
+                return Err(at.dtype(dtype, "a numeric dtype"));
+            };
+            let size = ts.num_bytes().unwrap_or(0);
+            Ok(match (ts.type_char(), size) {
+                (TypeChar::Float, 4) => at.values::<f32>(npy)?.into_iter().map(f64::from).collect(),
+                (TypeChar::Float, 8) => at.values::<f64>(npy)?,
+                (TypeChar::Int, 1) => at.values::<i8>(npy)?.into_iter().map(f64::from).collect(),
+                (TypeChar::Int, 2) => at.values::<i16>(npy)?.into_iter().map(f64::from).collect(),
+                (TypeChar::Int, 4) => at.values::<i32>(npy)?.into_iter().map(f64::from).collect(),
+                // Integer arrays in motion files are counts and ids, far below 2^53: the cast is exact.
+                (TypeChar::Int, 8) => at.values::<i64>(npy)?.into_iter().map(|v| v as f64).collect(),
+                (TypeChar::Uint, 1) => at.values::<u8>(npy)?.into_iter().map(f64::from).collect(),
+                (TypeChar::Uint, 2) => at.values::<u16>(npy)?.into_iter().map(f64::from).collect(),
+                (TypeChar::Uint, 4) => at.values::<u32>(npy)?.into_iter().map(f64::from).collect(),
+                (TypeChar::Uint, 8) => at.values::<u64>(npy)?.into_iter().map(|v| v as f64).collect(),
+                (TypeChar::Bool, 1) => at.values::<bool>(npy)?.into_iter().map(|b| if b { 1.0 } else { 0.0 }).collect(),
+                _ => return Err(at.dtype(dtype, "f4, f8, an integer or bool")),
+            })
+        })?;
         Ok(NpzArray { shape, data })
     }
 
@@ -189,25 +199,13 @@ impl NpzReader {
     /// Read string array `name` (numpy `<U`/`>U` unicode or `|S` bytes, which must be UTF-8),
     /// trailing NULs removed as numpy does. Returns the strings in C order and the shape.
     pub fn read_strings(&mut self, name: &str) -> Result<(Vec<String>, Vec<usize>), NpzError> {
-        if !self.contains(name) {
-            return Err(NpzError::Missing { path: self.path.clone(), array: name.to_owned(), found: self.names() });
-        }
-        let at = At { path: &self.path, array: name };
-        let npy = member(&mut self.archive, at)?;
-        let shape = at.shape_of(npy.shape())?;
-        let (order, strides) = (npy.order(), npy.strides().to_vec());
-        let dtype = npy.dtype();
-        let is_string = matches!(&dtype, DType::Plain(ts)
-            if matches!(ts.type_char(), TypeChar::UnicodeStr | TypeChar::ByteStr));
-        if !is_string {
-            return Err(at.dtype(&dtype, "a string dtype (<U or |S)"));
-        }
-        let stored = at.values::<String>(npy)?;
-        let data = match order {
-            npyz::Order::Fortran if shape.len() > 1 => to_c_order(&stored, &shape, &strides),
-            _ => stored,
-        };
-        Ok((data, shape))
+        self.read_array(name, |at, npy, dtype| {
+            let is_string = matches!(dtype, DType::Plain(ts) if matches!(ts.type_char(), TypeChar::UnicodeStr | TypeChar::ByteStr));
+            if !is_string {
+                return Err(at.dtype(dtype, "a string dtype (<U or |S)"));
+            }
+            at.values::<String>(npy)
+        })
     }
 
     /// Read array `name` as one string: a 0-d string array (as numpy saves a `str`) or one element.
@@ -305,7 +303,7 @@ fn to_c_order<T: Clone>(stored: &[T], shape: &[usize], strides: &[u64]) -> Vec<T
 pub fn write_canonical_npz(path: impl AsRef<Path>, motion: &CanonicalMotion, source_rig: &str) -> Result<(), NpzError> {
     let path = path.as_ref();
     check_motion_lengths(path, motion)?;
-    Ok(wbwam_atomic::write_with(path, |file| write_canonical_members(file, motion, source_rig))?)
+    wbwam_atomic::write_with(path, |file| write_canonical_members(file, motion, source_rig)).map_err(|e| NpzError::Io { path: e.path, source: e.source })
 }
 
 /// The frame counts of the three per-frame arrays must agree before anything is written.

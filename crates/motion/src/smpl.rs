@@ -131,18 +131,6 @@ pub enum SmplError {
         /// The arrays it holds.
         found: Vec<String>,
     },
-    /// An array's shape is not one of the shapes its layout allows.
-    #[error("{}: array `{array}` has shape {actual:?}, expected {expected}", .path.display())]
-    Shape {
-        /// The file.
-        path: PathBuf,
-        /// The array.
-        array: String,
-        /// The allowed shapes, in words.
-        expected: String,
-        /// The shape found.
-        actual: Vec<usize>,
-    },
     /// Two per-frame arrays disagree on the number of frames T.
     #[error(
         "{}: frame counts disagree: `{first}` has shape {first_shape:?} but `{second}` has shape {second_shape:?}",
@@ -330,12 +318,12 @@ fn read_rows(r: &mut NpzReader, name: &'static str, widths: &[usize]) -> Result<
         }
         _ => {
             let allowed: Vec<String> = widths.iter().map(|w| format!("(T, {w}) or (T, {}, 3)", w / 3)).collect();
-            Err(SmplError::Shape {
+            Err(SmplError::Npz(NpzError::Shape {
                 path: r.path().to_path_buf(),
                 array: name.to_owned(),
                 expected: allowed.join(" or "),
                 actual: shape,
-            })
+            }))
         }
     }
 }
@@ -373,12 +361,12 @@ fn read_betas(r: &mut NpzReader) -> Result<Vec<f64>, SmplError> {
         [_] => Ok(data),
         [0, _] => Ok(Vec::new()),
         [n, b] => Ok((0..*b).map(|k| (0..*n).map(|i| data[i * b + k]).sum::<f64>() / *n as f64).collect()),
-        _ => Err(SmplError::Shape {
+        _ => Err(SmplError::Npz(NpzError::Shape {
             path: r.path().to_path_buf(),
             array: "betas".to_owned(),
             expected: "(B) or (N, B)".to_owned(),
             actual: shape,
-        }),
+        })),
     }
 }
 
@@ -386,10 +374,10 @@ fn read_betas(r: &mut NpzReader) -> Result<Vec<f64>, SmplError> {
 mod tests {
     use super::*;
     use npyz::npz::NpzWriter;
-    use npyz::{DType, WriterBuilder};
+    use crate::npz::write_array;
     use std::f64::consts::{FRAC_PI_2, PI};
 
-    /// One member of a test archive, written straight through npyz.
+    /// One member of a test archive.
     enum Member<'a> {
         /// `<f8` values with a shape.
         F8(&'a [u64], Vec<f64>),
@@ -403,41 +391,11 @@ mod tests {
         let mut npz = NpzWriter::create(path).unwrap();
         for (name, m) in members {
             match m {
-                Member::F8(shape, v) => {
-                    let mut w = npz
-                        .array::<f64>(name, Default::default())
-                        .unwrap()
-                        .default_dtype()
-                        .shape(shape)
-                        .begin_nd()
-                        .unwrap();
-                    w.extend(v).unwrap();
-                    w.finish().unwrap();
-                }
-                Member::F4(shape, v) => {
-                    let mut w = npz
-                        .array::<f32>(name, Default::default())
-                        .unwrap()
-                        .default_dtype()
-                        .shape(shape)
-                        .begin_nd()
-                        .unwrap();
-                    w.extend(v).unwrap();
-                    w.finish().unwrap();
-                }
-                Member::Text(descr, shape, v) => {
-                    let dtype = DType::Plain(descr.parse().unwrap());
-                    let mut w = npz
-                        .array::<str>(name, Default::default())
-                        .unwrap()
-                        .dtype(dtype)
-                        .shape(shape)
-                        .begin_nd()
-                        .unwrap();
-                    v.iter().for_each(|s| w.push(s).unwrap());
-                    w.finish().unwrap();
-                }
+                Member::F8(shape, v) => write_array::<f64, _>(&mut npz, name, "<f8", shape, &v),
+                Member::F4(shape, v) => write_array::<f32, _>(&mut npz, name, "<f4", shape, &v),
+                Member::Text(descr, shape, v) => write_array::<str, _>(&mut npz, name, descr, shape, v),
             }
+            .unwrap();
         }
         npz.zip_writer().finish().unwrap();
     }
@@ -699,7 +657,7 @@ mod tests {
         );
         let err = read_smpl_npz(&bad, &SmplOptions { fps: Some(30.0), up: None }).unwrap_err();
         assert!(
-            matches!(&err, SmplError::Shape { array, actual, .. } if array == "body_pose" && actual == &[1, 60]),
+            matches!(&err, SmplError::Npz(NpzError::Shape { array, actual, .. }) if array == "body_pose" && actual == &[1, 60]),
             "{err}"
         );
 

@@ -39,9 +39,6 @@ pub const QUAT_NORM_TOLERANCE: f64 = 1e-3;
 /// Errors of the joint-state readers, writers and joint selection; every variant names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum HumanoidError {
-    /// The file could not be written atomically.
-    #[error(transparent)]
-    Write(#[from] wbwam_atomic::AtomicError),
     /// Opening, reading, creating, writing or renaming the file failed.
     #[error("{}: {source}", .path.display())]
     Io {
@@ -409,7 +406,7 @@ pub fn write_unitree_csv(path: impl AsRef<Path>, motion: &JointStateMotion) -> R
             out.flush()
         }
     });
-    Ok(written?)
+    written.map_err(|e| HumanoidError::Io { path: e.path, source: e.source })
 }
 
 /// The CSV rows of `motion`: position, quaternion x, y, z, w, joints.
@@ -446,7 +443,7 @@ pub fn write_joint_npz(path: impl AsRef<Path>, motion: &JointStateMotion) -> Res
         }
         npz.zip_writer().finish()?.flush()
     });
-    Ok(written?)
+    written.map_err(|e| HumanoidError::Io { path: e.path, source: e.source })
 }
 
 /// Reads an npz of the layout in the module doc.

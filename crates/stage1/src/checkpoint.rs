@@ -128,25 +128,6 @@ pub fn load_optimizer(dir: &Path, n: usize) -> Result<AdamW> {
     Ok(opt)
 }
 
-/// Appends a line to a JSONL file.
-pub fn append_jsonl(path: &Path, value: &serde_json::Value) -> Result<()> {
-    use std::io::Write;
-    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io_err(path))?;
-    writeln!(f, "{value}").map_err(io_err(path))
-}
-
-/// Keeps only the lines of a metrics file up to `step` (a resumed run rewrites what follows).
-pub fn truncate_metrics(path: &Path, step: u64) -> Result<()> {
-    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
-    let kept: String = text
-        .lines()
-        .filter(|l| serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["step"].as_u64()).is_some_and(|s| s <= step))
-        .map(|l| format!("{l}\n"))
-        .collect();
-    wbwam_atomic::write(path, kept.as_bytes())?;
-    Ok(())
-}
-
 /// The default checkpoint directory of a run.
 pub fn dir_of(out: &Path) -> PathBuf {
     out.join("checkpoint")

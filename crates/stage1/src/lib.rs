@@ -87,6 +87,9 @@ pub enum Stage1Error {
     /// A picture could not be drawn or written.
     #[error(transparent)]
     Picture(#[from] wbwam_viz::VizError),
+    /// `metrics.jsonl` could not be written.
+    #[error(transparent)]
+    Metrics(#[from] wbwam_engine::run_log::MetricsError),
     /// A result could not be written atomically.
     #[error(transparent)]
     Write(#[from] wbwam_atomic::AtomicError),

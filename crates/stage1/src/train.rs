@@ -22,22 +22,10 @@ use crate::checkpoint::{self, TrainState};
 use crate::config::Stage1Config;
 use crate::eval::{evaluate, heldout_windows, EvalOptions, EvalReport};
 use crate::schedule::Schedule;
+use wbwam_engine::run_log::MetricsLog;
 use crate::{Result, Stage1Error};
 
-/// One optimizer step's figures.
-#[derive(Clone, Debug, Serialize)]
-pub struct StepReport {
-    /// Steps done after this one.
-    pub step: u64,
-    /// Flow-matching loss of the batch.
-    pub loss: f32,
-    /// Learning rate used.
-    pub lr: f32,
-    /// Gradient norm before clipping.
-    pub grad_norm: f32,
-    /// Steps per second since the run (or resume) started.
-    pub steps_per_s: f64,
-}
+pub use wbwam_engine::run_log::StepReport;
 
 /// A periodic held-out check.
 #[derive(Clone, Debug, Serialize)]
@@ -295,16 +283,13 @@ pub fn pretrain(config: &Stage1Config, corpus: &Corpus, resume: bool, on_event: 
     let out = &config.train.out;
     std::fs::create_dir_all(out).map_err(crate::io_err(out))?;
     let ck_dir = checkpoint::dir_of(out);
-    let metrics = out.join("metrics.jsonl");
-    let mut trainer = if resume {
+    let metrics_path = out.join("metrics.jsonl");
+    let (mut trainer, metrics) = if resume {
         let t = Trainer::new(config, corpus, Some(&ck_dir))?;
-        checkpoint::truncate_metrics(&metrics, t.step)?;
-        t
+        let log = MetricsLog::resumed(&metrics_path, t.step)?;
+        (t, log)
     } else {
-        if metrics.exists() {
-            std::fs::remove_file(&metrics).map_err(crate::io_err(&metrics))?;
-        }
-        Trainer::new(config, corpus, None)?
+        (Trainer::new(config, corpus, None)?, MetricsLog::fresh(&metrics_path)?)
     };
     let started = Instant::now();
     let at_start = trainer.step;
@@ -313,7 +298,7 @@ pub fn pretrain(config: &Stage1Config, corpus: &Corpus, resume: bool, on_event: 
     while trainer.step < t.steps {
         let r = trainer.train_step(started, at_start)?;
         last_loss = r.loss;
-        checkpoint::append_jsonl(&metrics, &serde_json::to_value(&r).expect("serializes"))?;
+        metrics.append(&serde_json::to_value(&r).expect("serializes"))?;
         on_event(Event::Step(&r));
         let done = trainer.step == t.steps;
         if t.eval_every > 0 && (trainer.step % t.eval_every == 0 || done) {
@@ -322,7 +307,7 @@ pub fn pretrain(config: &Stage1Config, corpus: &Corpus, resume: bool, on_event: 
             for row in &h.mpjre.rows {
                 v[format!("mpjre_h32/{}", row.method)] = serde_json::json!(row.h32);
             }
-            checkpoint::append_jsonl(&metrics, &v)?;
+            metrics.append(&v)?;
             on_event(Event::Heldout(&h));
         }
         if (t.checkpoint_every > 0 && trainer.step % t.checkpoint_every == 0) || done {

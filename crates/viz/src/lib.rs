@@ -116,9 +116,6 @@ pub enum VizError {
     /// A BVH could not be mapped onto the canonical skeleton for its preview.
     #[error(transparent)]
     Rig(#[from] wbwam_motion::rig::RigError),
-    /// The picture could not be written atomically.
-    #[error(transparent)]
-    Write(#[from] wbwam_atomic::AtomicError),
     /// The track list was empty.
     #[error("no tracks to draw")]
     NoTracks,
