@@ -194,7 +194,7 @@ enum CorpusCmd {
         #[arg(long)]
         out: PathBuf,
         /// Build only part I of N (0-based), for cluster schedulers; join parts with `corpus merge`.
-        #[arg(long, value_parser = parse_shard)]
+        #[arg(long)]
         shard: Option<ShardSpec>,
         /// Worker threads (default: all cores).
         #[arg(long)]
@@ -225,16 +225,6 @@ enum CorpusCmd {
         #[arg(long)]
         preview: Option<PathBuf>,
     },
-}
-
-fn parse_shard(s: &str) -> std::result::Result<ShardSpec, String> {
-    let (i, n) = s.split_once('/').ok_or("expected I/N, e.g. 0/4")?;
-    let index = i.parse().map_err(|_| format!("bad part index `{i}`"))?;
-    let count = n.parse().map_err(|_| format!("bad part count `{n}`"))?;
-    if count == 0 || index >= count {
-        return Err(format!("need 0 <= I < N, got {index}/{count}"));
-    }
-    Ok(ShardSpec { index, count })
 }
 
 fn main() -> ExitCode {

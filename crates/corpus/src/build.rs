@@ -68,6 +68,43 @@ pub struct ShardSpec {
     pub count: usize,
 }
 
+/// `I/N` as the command line writes it (`--shard 0/4`): part I of N, 0 <= I < N.
+impl std::str::FromStr for ShardSpec {
+    type Err = ShardSpecError;
+
+    fn from_str(s: &str) -> Result<ShardSpec, ShardSpecError> {
+        let (i, n) = s.split_once('/').ok_or(ShardSpecError::Form)?;
+        let index = i.parse().map_err(|_| ShardSpecError::Index(i.to_string()))?;
+        let count = n.parse().map_err(|_| ShardSpecError::Count(n.to_string()))?;
+        if count == 0 || index >= count {
+            return Err(ShardSpecError::Range { index, count });
+        }
+        Ok(ShardSpec { index, count })
+    }
+}
+
+/// A `--shard` value that is not `I/N` with 0 <= I < N.
+#[derive(Debug, thiserror::Error)]
+pub enum ShardSpecError {
+    /// No slash.
+    #[error("expected I/N, e.g. 0/4")]
+    Form,
+    /// I is not a number.
+    #[error("bad part index `{0}`")]
+    Index(String),
+    /// N is not a number.
+    #[error("bad part count `{0}`")]
+    Count(String),
+    /// I is not below N.
+    #[error("need 0 <= I < N, got {index}/{count}")]
+    Range {
+        /// I.
+        index: usize,
+        /// N.
+        count: usize,
+    },
+}
+
 /// The files of every source, sorted, paired with their source index. For a LeRobot source the
 /// globs match dataset roots and the files are their episodes on disk (a root that cannot be
 /// listed stays as itself, to be reported as a rejection).

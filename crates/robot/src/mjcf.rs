@@ -125,7 +125,7 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
     warnings.extend(b.unknown.lines());
     let name = root.attribute("model").map(String::from).unwrap_or_else(|| file_stem(origin));
     let model = RobotModel { name, bodies: b.bodies, joints: b.joints, floating_base, warnings };
-    model.validate().map_err(|m| xml.invalid(root, m))?;
+    model.validate().map_err(|m| xml.invalid(root, m.to_string()))?;
     Ok(model)
 }
 

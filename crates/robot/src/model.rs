@@ -121,40 +121,42 @@ impl RobotModel {
 
     /// Checks the invariants every loader must establish: parents first, joints pointing at their
     /// bodies, unit axes, ordered limits, unique names.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), InvalidModel> {
         if self.bodies.is_empty() {
-            return Err("the model has no bodies".into());
+            return Err(InvalidModel::NoBodies);
         }
         for (i, b) in self.bodies.iter().enumerate() {
+            let body = || b.name.clone();
             match b.parent {
-                None if i != 0 => return Err(format!("body `{}` has no parent but is not the root", b.name)),
-                Some(p) if p >= i => return Err(format!("body `{}` comes before its parent", b.name)),
+                None if i != 0 => return Err(InvalidModel::Orphan { body: body() }),
+                Some(p) if p >= i => return Err(InvalidModel::BeforeParent { body: body() }),
                 _ => {}
             }
             if let Some(j) = b.joint {
                 if self.joints.get(j).map(|jt| jt.body) != Some(i) {
-                    return Err(format!("body `{}` and joint {j} disagree", b.name));
+                    return Err(InvalidModel::BodyJoint { body: body(), joint: j });
                 }
             }
             if self.bodies[..i].iter().any(|o| o.name == b.name) {
-                return Err(format!("body name `{}` is used twice", b.name));
+                return Err(InvalidModel::DuplicateBody { body: body() });
             }
         }
         for (j, jt) in self.joints.iter().enumerate() {
+            let joint = || jt.name.clone();
             if self.bodies.get(jt.body).and_then(|b| b.joint) != Some(j) {
-                return Err(format!("joint `{}` and its body disagree", jt.name));
+                return Err(InvalidModel::JointBody { joint: joint() });
             }
-            let n = wbwam_motion::rotation::norm(jt.axis);
-            if (n - 1.0).abs() > 1e-9 {
-                return Err(format!("joint `{}` axis is not unit ({n})", jt.name));
+            let norm = wbwam_motion::rotation::norm(jt.axis);
+            if (norm - 1.0).abs() > 1e-9 {
+                return Err(InvalidModel::Axis { joint: joint(), norm });
             }
             if let Some([lo, hi]) = jt.range {
                 if lo.is_nan() || hi.is_nan() || lo > hi {
-                    return Err(format!("joint `{}` range {lo} .. {hi} is empty", jt.name));
+                    return Err(InvalidModel::Range { joint: joint(), lo, hi });
                 }
             }
             if self.joints[..j].iter().any(|o| o.name == jt.name) {
-                return Err(format!("joint name `{}` is used twice", jt.name));
+                return Err(InvalidModel::DuplicateJoint { joint: joint() });
             }
         }
         Ok(())
@@ -170,4 +172,68 @@ impl RobotModel {
             _ => Err(ModelError::UnknownFormat { path: path.to_path_buf() }),
         }
     }
+}
+
+/// A broken invariant of a [`RobotModel`] (see [`RobotModel::validate`]).
+#[derive(Debug, thiserror::Error)]
+pub enum InvalidModel {
+    /// No bodies at all.
+    #[error("the model has no bodies")]
+    NoBodies,
+    /// A body other than the root without a parent.
+    #[error("body `{body}` has no parent but is not the root")]
+    Orphan {
+        /// The body.
+        body: String,
+    },
+    /// A body listed before its parent.
+    #[error("body `{body}` comes before its parent")]
+    BeforeParent {
+        /// The body.
+        body: String,
+    },
+    /// A body's joint points at another body.
+    #[error("body `{body}` and joint {joint} disagree")]
+    BodyJoint {
+        /// The body.
+        body: String,
+        /// Its joint's index.
+        joint: usize,
+    },
+    /// Two bodies share a name.
+    #[error("body name `{body}` is used twice")]
+    DuplicateBody {
+        /// The name.
+        body: String,
+    },
+    /// A joint's body does not point back at it.
+    #[error("joint `{joint}` and its body disagree")]
+    JointBody {
+        /// The joint.
+        joint: String,
+    },
+    /// A joint axis that is not a unit vector.
+    #[error("joint `{joint}` axis is not unit ({norm})")]
+    Axis {
+        /// The joint.
+        joint: String,
+        /// The axis's length.
+        norm: f64,
+    },
+    /// A joint range that is empty or NaN.
+    #[error("joint `{joint}` range {lo} .. {hi} is empty")]
+    Range {
+        /// The joint.
+        joint: String,
+        /// Lower limit.
+        lo: f64,
+        /// Upper limit.
+        hi: f64,
+    },
+    /// Two joints share a name.
+    #[error("joint name `{joint}` is used twice")]
+    DuplicateJoint {
+        /// The name.
+        joint: String,
+    },
 }

@@ -256,6 +256,6 @@ pub fn parse_str(text: &str, origin: &Path) -> Result<RobotModel, ModelError> {
     warnings.extend(unknown.lines());
     let name = root.attribute("name").map(String::from).unwrap_or_else(|| file_stem(origin));
     let model = RobotModel { name, bodies, joints: model_joints, floating_base: true, warnings };
-    model.validate().map_err(|m| xml.invalid(root, m))?;
+    model.validate().map_err(|m| xml.invalid(root, m.to_string()))?;
     Ok(model)
 }
