@@ -202,10 +202,9 @@ pub fn write_pairs(dir: &Path, robot: &str, joint_names: &[impl AsRef<str>], seq
     }
     check_dir_name(dir)?;
     check_replaceable(dir)?;
-    let partial = PartialDir::create(dir)?;
-    let tmp = partial.path();
-    // A failed write leaves nothing behind: its partial folder is removed (best effort).
-    let written = (|| -> Result<PairsSummary> {
+    // A failed write leaves nothing behind (`build_dir` discards its partial folder).
+    wbwam_atomic::build_dir(dir, |partial: &PartialDir| -> Result<PairsSummary> {
+        let tmp = partial.path();
         fs::create_dir_all(tmp.join(DOF_DIR)).map_err(io_err(tmp.join(DOF_DIR)))?;
 
         // The 63-D side: a corpus, which validates, sorts, splits and shards the sequences.
@@ -278,14 +277,7 @@ pub fn write_pairs(dir: &Path, robot: &str, joint_names: &[impl AsRef<str>], seq
         text.push(b'\n');
         partial.write(PAIRS_FILE, &text)?;
         Ok(summary)
-    })();
-    if written.is_err() {
-        let _ = fs::remove_dir_all(partial.path());
-    }
-
-    let summary = written?;
-    partial.commit()?;
-    Ok(summary)
+    })
 }
 
 /// One frame of a store: frame `frame` of sequence `seq` (an index into [`PairSet::sequences`]).

@@ -223,11 +223,32 @@ impl PartialDir {
         write_synced(&path, bytes)
     }
 
+    /// Removes the folder being built (best effort: a leftover is removed by the next write).
+    pub fn discard(self) {
+        let _ = fs::remove_dir_all(&self.partial);
+    }
+
     /// fsyncs every folder inside, then renames the whole onto the target ([`replace_dir`]).
     pub fn commit(self) -> Result<PathBuf, AtomicError> {
         sync_tree(&self.partial)?;
         replace_dir(&self.partial, &self.target)?;
         Ok(self.target)
+    }
+}
+
+/// Builds `target` as a [`PartialDir`] with `fill`: committed when `fill` succeeds, discarded (so a
+/// failed write leaves nothing behind) when it fails.
+pub fn build_dir<T, E: From<AtomicError>>(target: &Path, fill: impl FnOnce(&PartialDir) -> Result<T, E>) -> Result<T, E> {
+    let partial = PartialDir::create(target)?;
+    match fill(&partial) {
+        Ok(value) => {
+            partial.commit()?;
+            Ok(value)
+        }
+        Err(e) => {
+            partial.discard();
+            Err(e)
+        }
     }
 }
 
@@ -332,6 +353,22 @@ mod tests {
         d.commit().unwrap();
         assert_eq!(fs::read(target.join("model")).unwrap(), b"new");
         assert_eq!(names(tmp.path()), ["ckpt"]);
+    }
+
+    #[test]
+    fn a_failed_build_leaves_nothing_and_a_good_one_replaces_the_target() {
+        let tmp = tempfile::tempdir().unwrap();
+        let target = tmp.path().join("store");
+        let failed: Result<(), AtomicError> = build_dir(&target, |d| {
+            d.write("half", b"h")?;
+            Err(AtomicError { path: d.path().to_path_buf(), source: io::Error::other("bad input") })
+        });
+        assert!(failed.is_err());
+        assert!(names(tmp.path()).is_empty(), "no target and no partial folder");
+        let n: Result<usize, AtomicError> = build_dir(&target, |d| d.write("whole", b"w").map(|()| 1));
+        assert_eq!(n.unwrap(), 1);
+        assert_eq!(names(&target), ["whole"]);
+        assert_eq!(names(tmp.path()), ["store"]);
     }
 
     #[test]

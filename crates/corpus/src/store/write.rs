@@ -78,15 +78,13 @@ pub fn write_corpus_with(
     let summary = summarize(&entries);
     let subsets = subset_infos(&entries, options, summary.train.hours);
 
-    let partial = PartialDir::create(dir)?;
-    let tmp = partial.path();
-    for sub in ["meta", FRAMES_DIR] {
-        let p = tmp.join(sub);
-        fs::create_dir_all(&p).map_err(io_err(&p))?;
-    }
-
-    // A failed write leaves nothing behind: its partial folder is removed (best effort).
-    let written = (|| -> Result<(), StoreError> {
+    // A failed write leaves nothing behind (`build_dir` discards its partial folder).
+    wbwam_atomic::build_dir(dir, |partial: &PartialDir| -> Result<CorpusSummary, StoreError> {
+        let tmp = partial.path();
+        for sub in ["meta", FRAMES_DIR] {
+            let p = tmp.join(sub);
+            fs::create_dir_all(&p).map_err(io_err(&p))?;
+        }
         let (stats, shards) = rayon::join(
             || {
                 let mut rs = RunningStats::new(POSE_DIM);
@@ -155,16 +153,9 @@ pub fn write_corpus_with(
             rejections,
             build: meta.build,
         };
-        write_json(&partial, INFO_FILE, &info)?;
-        Ok(())
-    })();
-    if written.is_err() {
-        let _ = fs::remove_dir_all(partial.path());
-    }
-
-    written?;
-    partial.commit()?;
-    Ok(summary)
+        write_json(partial, INFO_FILE, &info)?;
+        Ok(summary)
+    })
 }
 
 fn check_options(o: &WriteOptions) -> Result<(), StoreError> {
