@@ -31,7 +31,7 @@ fn main() {
             "train-reference" => bench_train("reference-train", threads, 64, 3, reps.unwrap_or(20)).map(|r| (r.summary(), serde_json::to_string(&r))),
             "infer" => bench_sample("reference-infer", threads, 1, 4, 2, reps.unwrap_or(10)).map(|r| (r.summary(), serde_json::to_string(&r))),
             "paper" => bench_sample("paper", threads, 1, 4, 2, reps.unwrap_or(10)).map(|r| (r.summary(), serde_json::to_string(&r))),
-            other => Err(format!("unknown bench {other}")),
+            other => panic!("unknown bench {other} (train-small, train-reference, infer, paper)"),
         }
         .unwrap_or_else(|e| panic!("{e}"));
         println!("# {line}");
