@@ -3,11 +3,26 @@
 //! Accepts any channel order per joint, position channels on any joint (they replace the OFFSET for
 //! that frame), any units, LF / CRLF / mixed line endings, tabs, `End Site`, `Frame Time: .0083333`,
 //! and gzipped files (`.gz`, detected by the magic bytes). Errors name the file and the line.
+//!
+//! Nothing the file says about itself is trusted: the `Frames:` count only bounds what is read
+//! (memory is reserved for what the text can hold, never for what the header claims), and every
+//! number is checked where it enters: a frame time outside [`FRAME_TIME_RANGE_S`], a non-finite
+//! channel value, a rotation beyond [`MAX_ROTATION_DEG`] or a position beyond [`MAX_POSITION`] is
+//! an error naming the line, the channel and the value.
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use crate::rotation::{add, Axis, EulerOrder, Quat, Vec3};
+
+/// Frame times a file may state, seconds (10 kHz to 0.1 Hz); anything else is a typo or a lie.
+pub const FRAME_TIME_RANGE_S: (f64, f64) = (1e-4, 10.0);
+/// Largest rotation channel value accepted, degrees (a few thousand turns: unwrapped Euler angles
+/// of long clips stay far below it).
+pub const MAX_ROTATION_DEG: f64 = 1e4;
+/// Largest position channel value accepted, in the file's units (10 km in metres, 10 m in
+/// micrometres).
+pub const MAX_POSITION: f64 = 1e6;
 
 /// What went wrong reading a BVH file.
 #[derive(Debug, thiserror::Error)]
@@ -179,7 +194,7 @@ impl Bvh {
 
     /// Parse BVH text; `path` is used in error messages only.
     pub fn parse(text: &str, path: &Path) -> Result<Bvh, BvhError> {
-        Parser { path, lines: text.lines().enumerate().peekable() }.parse()
+        Parser { path, bytes: text.len(), lines: text.lines().enumerate().peekable() }.parse()
     }
 }
 
@@ -212,6 +227,8 @@ pub fn read_text(path: &Path) -> Result<String, BvhError> {
 
 struct Parser<'a, I: Iterator<Item = (usize, &'a str)>> {
     path: &'a Path,
+    /// Length of the text: every channel value takes at least two bytes (a digit and a separator).
+    bytes: usize,
     lines: std::iter::Peekable<I>,
 }
 
@@ -355,11 +372,16 @@ impl<'a, I: Iterator<Item = (usize, &'a str)>> Parser<'a, I> {
             .and_then(|v| v.parse::<usize>().ok())
             .ok_or_else(|| self.err(i, format!("expected `Frames: N`, found `{}`", clip(frames_line))))?;
         let (i, time_line) = self.expect_line("Frame Time:", i)?;
-        let frame_time = header_value(time_line, "frame time:")
-            .and_then(parse_f64)
-            .filter(|t| *t > 0.0 && t.is_finite())
-            .ok_or_else(|| self.err(i, format!("expected `Frame Time: seconds > 0`, found `{}`", clip(time_line))))?;
-        let mut values = Vec::with_capacity(frames * channels);
+        let time_text = header_value(time_line, "frame time:").unwrap_or("");
+        let frame_time = parse_f64(time_text)
+            .ok_or_else(|| self.err(i, format!("expected `Frame Time: seconds`, found `{}`", clip(time_line))))?;
+        let (lo, hi) = FRAME_TIME_RANGE_S;
+        if !(lo..=hi).contains(&frame_time) {
+            return Err(self.err(i, format!("Frame Time {} s is outside {lo}..{hi} s (10 kHz to 0.1 Hz)", clip(time_text))));
+        }
+        // The header's count bounds the loop, not the allocation: reserve what the text can hold.
+        let mut values = Vec::with_capacity(frames.saturating_mul(channels).min(self.bytes / 2));
+        let kinds: Vec<(&str, Channel)> = joints.iter().flat_map(|j| j.channels.iter().map(move |c| (j.name.as_str(), *c))).collect();
         let mut last = i;
         for f in 0..frames {
             let Some((i, line)) = self.next_line() else {
@@ -369,6 +391,19 @@ impl<'a, I: Iterator<Item = (usize, &'a str)>> Parser<'a, I> {
             let before = values.len();
             for t in line.split_ascii_whitespace() {
                 let v = parse_f64(t).ok_or_else(|| self.err(i, format!("bad number `{}`", clip(t))))?;
+                if let Some(&(joint, channel)) = kinds.get(values.len() - before) {
+                    let (limit, unit) = match channel {
+                        Channel::Rotation(_) => (MAX_ROTATION_DEG, " deg"),
+                        Channel::Position(_) => (MAX_POSITION, " units"),
+                    };
+                    // f32 storage: a finite f64 beyond f32's range would become infinity.
+                    if !v.is_finite() {
+                        return Err(self.err(i, format!("frame {f}, {joint} {channel:?}: value {} is not a finite number", clip(t))));
+                    }
+                    if v.abs() > limit {
+                        return Err(self.err(i, format!("frame {f}, {joint} {channel:?}: value {} is beyond +-{limit}{unit}", clip(t))));
+                    }
+                }
                 values.push(v as f32);
             }
             let got = values.len() - before;
@@ -398,8 +433,8 @@ fn parse_channel(name: &str) -> Option<Channel> {
     }
 }
 
-/// Rust's float parser accepts `.0083333` and `-.5`. `nan` and `inf` parse too, on purpose: the
-/// corpus's NaN/Inf filter reports them as a rejection reason rather than a syntax error.
+/// Rust's float parser accepts `.0083333` and `-.5`; `nan` and `inf` parse too, and the range
+/// checks then name them.
 fn parse_f64(t: &str) -> Option<f64> {
     t.parse().ok()
 }
@@ -457,6 +492,50 @@ mod tests {
 
     fn p() -> &'static Path {
         Path::new("test.bvh")
+    }
+
+    /// `SMALL` with one header line or value replaced.
+    fn altered(from: &str, to: &str) -> String {
+        assert!(SMALL.contains(from), "{from}");
+        SMALL.replacen(from, to, 1)
+    }
+
+    #[test]
+    fn a_frame_count_the_text_cannot_hold_is_an_error_not_an_allocation() {
+        // Before: `Vec::with_capacity(frames * channels)` from the header aborted the process.
+        let text = altered("Frames: 2", "Frames: 999999999");
+        let err = Bvh::parse(&text, p()).unwrap_err().to_string();
+        assert!(err.contains("test.bvh:") && err.contains("truncated: Frames says 999999999, file ends after 2 motion lines"), "{err}");
+        let text = altered("Frames: 2", &format!("Frames: {}", usize::MAX));
+        assert!(Bvh::parse(&text, p()).is_err(), "frames x channels overflowing usize");
+    }
+
+    #[test]
+    fn non_finite_and_absurd_channel_values_are_errors_naming_line_channel_and_value() {
+        // Before: `nan` was accepted, and 1e308 became infinity as f32.
+        for (value, channel) in [("nan", "Hips Rotation(Z)"), ("1e308", "Hips Rotation(Z)"), ("-1e308", "Hips Rotation(Z)"), ("inf", "Hips Rotation(Z)")] {
+            let text = altered("1 2 3 0 0 0 90 0 0", &format!("1 2 3 {value} 0 0 90 0 0"));
+            let err = Bvh::parse(&text, p()).unwrap_err().to_string();
+            assert!(err.contains("test.bvh:19:") && err.contains(channel) && err.contains(value), "{value}: {err}");
+        }
+        let err = Bvh::parse(&altered("1 2 3 0 0 0 0 90 0", "1 2 3 0 0 0 0 90 20000"), p()).unwrap_err().to_string();
+        assert!(err.contains("test.bvh:20:") && err.contains("frame 1, Leg Rotation(Y): value 20000 is beyond +-10000 deg"), "{err}");
+        let err = Bvh::parse(&altered("1 2 3 0 0 0 90 0 0", "1 2 -2e6 0 0 0 90 0 0"), p()).unwrap_err().to_string();
+        assert!(err.contains("Hips Position(Z): value -2e6 is beyond +-1000000 units"), "{err}");
+        // Large but plausible values still read.
+        assert!(Bvh::parse(&altered("1 2 3 0 0 0 90 0 0", "1 2 3 0 0 0 9999 0 0"), p()).is_ok());
+    }
+
+    #[test]
+    fn a_frame_time_outside_the_plausible_range_is_an_error() {
+        // Before: 1e-30 read as 10^30 fps and 100 as 0.01 fps.
+        for t in ["1e-30", "100", "0", "-0.01", "nan"] {
+            let err = Bvh::parse(&altered("Frame Time: .0083333", &format!("Frame Time: {t}")), p()).unwrap_err().to_string();
+            assert!(err.contains("test.bvh:18:") && err.contains("Frame Time"), "{t}: {err}");
+        }
+        for t in ["0.0001", "10", "0.033333"] {
+            assert!(Bvh::parse(&altered("Frame Time: .0083333", &format!("Frame Time: {t}")), p()).is_ok(), "{t}");
+        }
     }
 
     #[test]
