@@ -382,6 +382,8 @@ impl<'a, I: Iterator<Item = (usize, &'a str)>> Parser<'a, I> {
         // The header's count bounds the loop, not the allocation: reserve what the text can hold.
         let mut values = Vec::with_capacity(frames.saturating_mul(channels).min(self.bytes / 2));
         let kinds: Vec<(&str, Channel)> = joints.iter().flat_map(|j| j.channels.iter().map(move |c| (j.name.as_str(), *c))).collect();
+        // One compare per value (NaN fails it too); the message is built only for a bad one.
+        let limits: Vec<f64> = kinds.iter().map(|(_, c)| if matches!(c, Channel::Rotation(_)) { MAX_ROTATION_DEG } else { MAX_POSITION }).collect();
         let mut last = i;
         for f in 0..frames {
             let Some((i, line)) = self.next_line() else {
@@ -391,18 +393,12 @@ impl<'a, I: Iterator<Item = (usize, &'a str)>> Parser<'a, I> {
             let before = values.len();
             for t in line.split_ascii_whitespace() {
                 let v = parse_f64(t).ok_or_else(|| self.err(i, format!("bad number `{}`", clip(t))))?;
-                if let Some(&(joint, channel)) = kinds.get(values.len() - before) {
-                    let (limit, unit) = match channel {
-                        Channel::Rotation(_) => (MAX_ROTATION_DEG, " deg"),
-                        Channel::Position(_) => (MAX_POSITION, " units"),
-                    };
-                    // f32 storage: a finite f64 beyond f32's range would become infinity.
-                    if !v.is_finite() {
-                        return Err(self.err(i, format!("frame {f}, {joint} {channel:?}: value {} is not a finite number", clip(t))));
-                    }
-                    if v.abs() > limit {
-                        return Err(self.err(i, format!("frame {f}, {joint} {channel:?}: value {} is beyond +-{limit}{unit}", clip(t))));
-                    }
+                let k = values.len() - before;
+                if k < channels && !(v.abs() <= limits[k]) {
+                    let (joint, channel) = kinds[k];
+                    let unit = if matches!(channel, Channel::Rotation(_)) { "deg" } else { "units" };
+                    let why = if v.is_finite() { format!("is beyond +-{} {unit}", limits[k]) } else { "is not a finite number".into() };
+                    return Err(self.err(i, format!("frame {f}, {joint} {channel:?}: value {} {why}", clip(t))));
                 }
                 values.push(v as f32);
             }
