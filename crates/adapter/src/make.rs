@@ -1,12 +1,15 @@
 //! Pairs made by retargeting a corpus's human sequences onto a robot: for every frame, the robot
 //! joint state the IK found and the canonical 63-D it was found from.
 
+use std::path::Path;
+use std::time::Instant;
+
 use rayon::prelude::*;
 use wbwam_corpus::store::Corpus;
 use wbwam_robot::builtin::RobotSpec;
 use wbwam_robot::retarget::{human_from_canonical, RetargetError, RetargetOptions, RetargetReport, Retargeter};
 
-use crate::pairs::PairSequence;
+use crate::pairs::{write_pairs, PairSequence, PairsSummary};
 
 /// A corpus sequence the retargeter refused.
 #[derive(Debug, thiserror::Error)]
@@ -116,4 +119,45 @@ pub fn collect(made: Vec<Made>) -> (Vec<PairSequence>, MadeQuality, Vec<Unretarg
     }
     q.mean_position_error_cm /= q.frames.max(1) as f64;
     (sequences, q, skipped)
+}
+
+/// What [`make_pair_store`] did.
+pub struct MadeStore {
+    /// Sequences retargeted (stored or skipped).
+    pub sequences: usize,
+    /// Retargeting quality over the stored sequences.
+    pub quality: MadeQuality,
+    /// The sequences the retargeter refused (reported, not stored).
+    pub skipped: Vec<Unretargetable>,
+    /// The written store.
+    pub store: PairsSummary,
+    /// Seconds spent retargeting.
+    pub seconds: f64,
+}
+
+impl MadeStore {
+    /// Speed, quality and the store, for a terminal.
+    pub fn summary(&self, robot: &str, out: &Path) -> String {
+        let (q, threads) = (&self.quality, rayon::current_num_threads());
+        let fps = q.frames as f64 / self.seconds;
+        format!(
+            "{} sequences, {} frames retargeted onto {robot} in {:.1} s ({fps:.0} frames/s on {threads} threads) -> {}\n  {}\n  {:?}",
+            self.sequences,
+            q.frames,
+            self.seconds,
+            out.display(),
+            q.summary(),
+            self.store
+        )
+    }
+}
+
+/// [`pairs_from_corpus`], then the pair store of what it made written at `out`.
+pub fn make_pair_store(corpus: &Corpus, spec: &RobotSpec, options: RetargetOptions, exclude: &[String], out: &Path, progress: &(dyn Fn() + Sync)) -> crate::Result<MadeStore> {
+    let start = Instant::now();
+    let made = pairs_from_corpus(corpus, spec, options, exclude, progress);
+    let (seconds, count) = (start.elapsed().as_secs_f64(), made.len());
+    let (sequences, quality, skipped) = collect(made);
+    let store = write_pairs(out, &spec.name, &spec.model.joint_names(), sequences)?;
+    Ok(MadeStore { sequences: count, quality, skipped, store, seconds })
 }

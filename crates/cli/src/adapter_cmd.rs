@@ -185,18 +185,12 @@ fn pairs_cmd(corpus_dir: &Path, robot: &str, exclude: &[String], out: &Path) -> 
     let spec = RobotSpec::builtin(robot)?;
     let n = corpus.sequences().iter().filter(|s| !exclude.contains(&s.source)).count();
     let bar = crate::bar(n as u64, "retargeting {bar:40} {pos}/{len} sequences {elapsed} (eta {eta})");
-    let start = std::time::Instant::now();
-    let made = wbwam_adapter::make::pairs_from_corpus(&corpus, &spec, Default::default(), exclude, &|| bar.inc(1));
+    let made = wbwam_adapter::make::make_pair_store(&corpus, &spec, Default::default(), exclude, out, &|| bar.inc(1))?;
     bar.finish_and_clear();
-    let secs = start.elapsed().as_secs_f64();
-    let (sequences, quality, skipped) = wbwam_adapter::make::collect(made);
-    for e in &skipped {
+    for e in &made.skipped {
         eprintln!("skipped: {e}");
     }
-    let summary = wbwam_adapter::pairs::write_pairs(out, &spec.name, &spec.model.joint_names(), sequences)?;
-    let threads = rayon::current_num_threads();
-    println!("{n} sequences, {} frames retargeted onto {} in {secs:.1} s ({:.0} frames/s on {threads} threads) -> {}", quality.frames, spec.name, quality.frames as f64 / secs, out.display());
-    println!("  {}\n  {summary:?}", quality.summary());
+    println!("{}", made.summary(&spec.name, out));
     Ok(())
 }
 

@@ -14,6 +14,7 @@ use wbwam_motion::bvh::Bvh;
 use wbwam_motion::rig::{detect, RigProfile};
 use wbwam_motion::source::{load_motion, Loaded};
 use wbwam_viz::preview::{corpus_preview, motion_preview};
+use wbwam_engine::simd::cpu_model;
 use wbwam_viz::save_png;
 
 mod adapter_cmd;
@@ -321,14 +322,6 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
-/// The CPU's model name from /proc/cpuinfo, for benchmark reports.
-pub(crate) fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
-        .unwrap_or_else(|| "unknown CPU".into())
-}
-
 /// A progress bar over `len` items drawn with `template` (indicatif's template syntax).
 pub(crate) fn bar(len: u64, template: &str) -> ProgressBar {
     let bar = ProgressBar::new(len);
@@ -418,15 +411,11 @@ fn bench(data: Option<PathBuf>, corpus: Option<PathBuf>, json: bool) -> Result<(
 }
 
 fn bench_corpus(data: Option<PathBuf>, corpus: Option<PathBuf>, json: bool) -> Result<()> {
-    let tmp = std::env::temp_dir().join(format!("wbwam-bench-{}", std::process::id()));
     let data = data.or_else(|| Some(PathBuf::from("../shared/data")).filter(|d| d.join("MANIFEST.tsv").is_file()));
-    let b = wbwam_corpus::bench::corpus_bench(Path::new("configs/shared-data.toml"), data.as_deref(), corpus.as_deref(), &tmp)
-        .context("the corpus benchmark (configs/shared-data.toml: run from the repo root)");
-    // Best effort: a leftover temp folder is harmless.
-    let _ = std::fs::remove_dir_all(&tmp);
-    let b = b?;
+    let b = wbwam_corpus::bench::corpus_bench(Path::new("configs/shared-data.toml"), data.as_deref(), corpus.as_deref())
+        .context("the corpus benchmark (configs/shared-data.toml: run from the repo root)")?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"canonicalization": b.canonicalization, "sampler": b.sampler}))?);
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"corpus": b, "cpu": cpu_model()}))?);
     } else {
         println!("corpus pipeline on one core of {}:", cpu_model());
         print!("{}", b.table());

@@ -25,9 +25,10 @@ pub struct RetargetArgs {
     /// Output: a `.csv` (Unitree layout; `.csv.gz` gzipped) or `.npz` file, or a folder for a folder input.
     #[arg(long)]
     pub out: PathBuf,
-    /// Joint ranges the IK enforces: the URDF's hardware limits, or the IK model's tighter ranges.
-    #[arg(long, value_enum, default_value_t = Limits::Hardware)]
-    pub limits: Limits,
+    /// Joint ranges the IK enforces: `hardware` (the URDF's limits, what counts as a violation) or
+    /// `ik-model` (the IK model's own, GMR's tighter ranges).
+    #[arg(long, default_value = "hardware")]
+    pub limits: LimitSet,
     /// Also write a filmstrip PNG: the human skeleton beside the robot's bodies.
     #[arg(long)]
     pub preview: Option<PathBuf>,
@@ -54,15 +55,6 @@ pub struct RetargetArgs {
     pub rig: RigArgs,
 }
 
-/// Which ranges the IK enforces.
-#[derive(Clone, Copy, clap::ValueEnum)]
-pub enum Limits {
-    /// Unitree's URDF limits (what counts as a violation).
-    Hardware,
-    /// The IK model's own (GMR's tighter) ranges.
-    IkModel,
-}
-
 /// Runs `wbwam retarget`.
 pub fn run(args: &RetargetArgs) -> Result<()> {
     let mut spec = RobotSpec::builtin(&args.robot)?;
@@ -74,11 +66,7 @@ pub fn run(args: &RetargetArgs) -> Result<()> {
             spec.smplx_config = config;
         }
     }
-    let limits = match args.limits {
-        Limits::Hardware => LimitSet::Hardware,
-        Limits::IkModel => LimitSet::IkModel,
-    };
-    let options = RetargetOptions { limits, warm_start_only: args.warm_start_only, ..Default::default() };
+    let options = RetargetOptions { limits: args.limits, warm_start_only: args.warm_start_only, ..Default::default() };
     if args.input.is_dir() {
         return run_folder(args, &spec, options);
     }
@@ -125,14 +113,10 @@ fn run_folder(args: &RetargetArgs, spec: &RobotSpec, options: RetargetOptions) -
 /// IK, ground) and IK alone, on the two LAFAN1 clips of `DATA/humanoid/lafan1_human_bvh` (default
 /// data `../shared/data`), else on the built-in synthetic source.
 pub fn bench(data: Option<PathBuf>, json: bool) -> Result<()> {
-    let tmp = std::env::temp_dir().join(format!("wbwam-bench-retarget-{}", std::process::id()));
-    let b = bench_retarget(&RobotSpec::builtin("g1")?, &data.unwrap_or_else(|| PathBuf::from("../shared/data")), &tmp);
-    // Best effort: a leftover temp folder is harmless.
-    let _ = std::fs::remove_dir_all(&tmp);
-    let (b, cpu) = (b?, crate::cpu_model());
+    let b = bench_retarget(&RobotSpec::builtin("g1")?, &data.unwrap_or_else(|| PathBuf::from("../shared/data")))?;
+    let cpu = crate::cpu_model();
     if json {
-        let (e2e, ik) = (b.frames as f64 / b.total_seconds, b.frames as f64 / b.ik_seconds);
-        println!("{}", serde_json::json!({"retarget": {"data": b.data, "frames": b.frames, "end_to_end_fps_per_core": e2e, "ik_fps_per_core": ik, "cpu": cpu}}));
+        println!("{}", serde_json::json!({"retarget": b, "cpu": cpu}));
     } else {
         print!("{}", b.table(&cpu));
     }

@@ -1,34 +1,11 @@
 //! `wbwam sim ...`: the simulated G1 task suite (MuJoCo), [`wbwam_sim`].
 
+use std::num::NonZeroUsize;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use wbwam_sim::eval::{evaluate_policy, summary_table, write_expert_views, write_scene, write_summaries, CHUNK_ROWS};
-use wbwam_sim::task::TaskKind;
-
-/// A task, or every task.
-#[derive(Clone, Debug)]
-pub enum TaskChoice {
-    /// One task.
-    One(TaskKind),
-    /// All four.
-    All,
-}
-
-fn parse_choice(s: &str) -> Result<TaskChoice, String> {
-    if s == "all" {
-        return Ok(TaskChoice::All);
-    }
-    s.parse::<TaskKind>().map(TaskChoice::One).map_err(|e| e.to_string())
-}
-
-fn positive(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(0) => Err("must be at least 1".into()),
-        Ok(n) => Ok(n),
-        Err(e) => Err(e.to_string()),
-    }
-}
+use wbwam_sim::task::{TaskKind, TaskSet};
 
 /// The `wbwam sim` subcommands.
 #[derive(clap::Subcommand)]
@@ -63,27 +40,27 @@ pub enum SimCmd {
     /// H.264 encoding, closed-loop real-time factor.
     Bench {
         /// Control frames per environment figure.
-        #[arg(long, default_value_t = 600, value_parser = positive)]
-        frames: usize,
+        #[arg(long, default_value = "600")]
+        frames: NonZeroUsize,
     },
     /// Evaluate a policy on the committed evaluation states (seeds 1,000,000 + k): milestone score
     /// per task with a 95 % interval, seen and unseen variations, milestone reach rates,
     /// pelvis-support effort, foot slip; writes eval-POLICY.json and one egocentric MP4 per rollout.
     Eval {
         /// Task name, or `all`.
-        #[arg(long, default_value = "all", value_parser = parse_choice)]
-        task: TaskChoice,
+        #[arg(long, default_value = "all")]
+        task: TaskSet,
         /// Rollouts per task (at most 50, the committed states).
-        #[arg(long, default_value_t = 20, value_parser = positive)]
-        rollouts: usize,
+        #[arg(long, default_value = "20")]
+        rollouts: NonZeroUsize,
         /// `expert` (privileged ceiling), `static` (floor), `replay:DATASET_DIR` (a demonstration
         /// dataset's actions open-loop; with `--task all`, `{task}` in the path is replaced by each
         /// task's name), or `ws://HOST:PORT` (an openpi-style policy server).
         #[arg(long, default_value = "expert")]
         policy: String,
         /// Chunk rows executed before querying again (the paper: one chunk of 32).
-        #[arg(long, default_value_t = CHUNK_ROWS, value_parser = positive)]
-        replan_every: usize,
+        #[arg(long, default_value_t = NonZeroUsize::new(CHUNK_ROWS).expect("a chunk has rows"))]
+        replan_every: NonZeroUsize,
         /// Output directory.
         #[arg(long, default_value = "runs/sim-eval")]
         out: PathBuf,
@@ -99,14 +76,14 @@ pub struct DemosArgs {
     /// Task name (see `sim scene`).
     pub task: TaskKind,
     /// Successful episodes to write.
-    #[arg(long, default_value_t = 100, value_parser = positive)]
-    pub episodes: usize,
+    #[arg(long, default_value = "100")]
+    pub episodes: NonZeroUsize,
     /// Output dataset directory (LeRobot v2.1).
     #[arg(long)]
     pub out: PathBuf,
     /// Worker threads (default: one per core).
-    #[arg(long, value_parser = positive)]
-    pub jobs: Option<usize>,
+    #[arg(long)]
+    pub jobs: Option<NonZeroUsize>,
     /// Replace an existing dataset at --out.
     #[arg(long)]
     pub overwrite: bool,
@@ -133,20 +110,16 @@ pub fn run(cmd: SimCmd) -> Result<()> {
         }
         SimCmd::Demos(args) => demos(&args),
         SimCmd::Bench { frames } => {
-            print!("{}", wbwam_sim::bench::table(&wbwam_sim::bench::run(frames)?));
+            print!("{}", wbwam_sim::bench::table(&wbwam_sim::bench::run(frames.get())?));
             Ok(())
         }
-        SimCmd::Eval { task, rollouts, policy, replan_every, out, no_video } => eval(task, rollouts, &policy, replan_every, &out, !no_video),
+        SimCmd::Eval { task, rollouts, policy, replan_every, out, no_video } => eval(task, rollouts.get(), &policy, replan_every.get(), &out, !no_video),
     }
 }
 
-fn eval(task: TaskChoice, rollouts: usize, policy: &str, replan_every: usize, out: &Path, video: bool) -> Result<()> {
-    let tasks = match task {
-        TaskChoice::All => TaskKind::ALL.to_vec(),
-        TaskChoice::One(t) => vec![t],
-    };
+fn eval(tasks: TaskSet, rollouts: usize, policy: &str, replan_every: usize, out: &Path, video: bool) -> Result<()> {
     let mut summaries = Vec::new();
-    for t in tasks {
+    for t in tasks.tasks() {
         let bar = crate::bar(rollouts as u64, "{prefix} [{bar:30}] {pos}/{len} rollouts {elapsed}");
         let progress = |name: &str, n: usize| {
             bar.set_prefix(format!("{} / {name}", t.name()));
@@ -162,10 +135,11 @@ fn eval(task: TaskChoice, rollouts: usize, policy: &str, replan_every: usize, ou
 
 /// `wbwam sim demos`: scripted expert demonstrations as a LeRobot v2.1 dataset.
 fn demos(args: &DemosArgs) -> Result<()> {
-    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let bar = crate::bar(args.episodes as u64, "{prefix} [{bar:30}] {pos}/{len} demos {elapsed} (eta {eta})");
+    let jobs = args.jobs.or_else(|| std::thread::available_parallelism().ok()).map_or(1, NonZeroUsize::get);
+    let episodes = args.episodes.get();
+    let bar = crate::bar(episodes as u64, "{prefix} [{bar:30}] {pos}/{len} demos {elapsed} (eta {eta})");
     bar.set_prefix(args.task.name());
-    let r = wbwam_sim::demos::generate(args.task, args.episodes, &args.out, jobs, args.overwrite, &|n| bar.set_position(n as u64))?;
+    let r = wbwam_sim::demos::generate(args.task, episodes, &args.out, jobs, args.overwrite, &|n| bar.set_position(n as u64))?;
     bar.finish_and_clear();
     println!("{}", r.summary(args.task));
     Ok(())

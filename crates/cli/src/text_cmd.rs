@@ -59,7 +59,7 @@ pub fn run(cmd: TextCommand) -> Result<()> {
 }
 
 /// `wbwam text embed`: encode with a progress bar, then print what was written.
-fn embed(corpus: &Path, model: Option<&Path>) -> Result<()> {
+pub(crate) fn embed(corpus: &Path, model: Option<&Path>) -> Result<()> {
     let enc = BertEncoder::load_or_fetch(model).context("loading the text encoder")?;
     let bar = crate::bar(0, "embedding texts [{bar:40}] {pos}/{len} ({per_sec}, eta {eta})");
     let summary = embed_corpus(corpus, &enc, &mut |done, total| {

@@ -145,6 +145,12 @@ pub enum BenchError {
     /// The synthetic source could not be written.
     #[error(transparent)]
     Synthetic(#[from] wbwam_atomic::AtomicError),
+    /// No temporary folder could be made for the synthetic inputs.
+    #[error("a temporary folder in {}: {source}", std::env::temp_dir().display())]
+    Temp {
+        /// What the operating system said.
+        source: std::io::Error,
+    },
     /// The data folder does not exist.
     #[error("data folder {path}: {source}")]
     Data {
@@ -176,8 +182,10 @@ impl CorpusBench {
 /// `wbwam bench --only corpus` on the current thread pool: canonicalization of the files of
 /// `config` (run from the repo root: `configs/shared-data.toml`) rooted at `data`, or of the
 /// synthetic source when `data` is `None`; the sampler on `corpus`, or on a synthetic corpus
-/// built in `tmp`.
-pub fn corpus_bench(config: &Path, data: Option<&Path>, corpus: Option<&Path>, tmp: &Path) -> Result<CorpusBench, BenchError> {
+/// built in a temporary folder.
+pub fn corpus_bench(config: &Path, data: Option<&Path>, corpus: Option<&Path>) -> Result<CorpusBench, BenchError> {
+    let tmp = tempfile::tempdir().map_err(|source| BenchError::Temp { source })?;
+    let tmp = tmp.path();
     let files: Vec<PathBuf> = match data {
         Some(d) => {
             let root = std::fs::canonicalize(d).map_err(|source| BenchError::Data { path: d.to_path_buf(), source })?;

@@ -23,6 +23,15 @@ pub fn has_avx512() -> bool {
     }
 }
 
+/// The CPU's model name from `/proc/cpuinfo` ("unknown CPU" elsewhere), for benchmark reports:
+/// every figure says which CPU it ran on.
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|m| m.trim().to_string()))
+        .unwrap_or_else(|| "unknown CPU".into())
+}
+
 /// Whether the CPU has AVX2 and FMA (the middle tier of [`multiversion!`]).
 #[inline]
 pub fn has_avx2_fma() -> bool {

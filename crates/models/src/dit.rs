@@ -148,6 +148,28 @@ impl KeyValues {
     }
 }
 
+/// What one attention call reads: queries from `x (batch * tq, D)`, keys and values `kv` made
+/// from `ctx (batch * tk, D)` by [`Attention::key_values`] (for self-attention `ctx` is `x`).
+#[derive(Clone, Copy)]
+pub struct AttentionInputs<'a> {
+    /// Query rows.
+    pub x: &'a [f32],
+    /// Context rows the keys and values came from (read by the backward).
+    pub ctx: &'a [f32],
+    /// Samples.
+    pub batch: usize,
+    /// Query tokens per sample.
+    pub tq: usize,
+    /// Keys and values of `ctx`.
+    pub kv: &'a KeyValues,
+    /// Key tokens per sample.
+    pub tk: usize,
+    /// Key mask `(batch, tk)`, true for keys a query may see; `None`: all.
+    pub mask: Option<&'a [bool]>,
+    /// RoPE over the token positions (self-attention), applied to q and k.
+    pub rope: Option<&'a Rope>,
+}
+
 /// Saved activations of one attention call.
 #[derive(Clone, Debug, Default)]
 pub struct AttentionActs {
@@ -204,9 +226,9 @@ impl Attention {
         self.v.forward(p, ctx, rows, &mut kv.v);
     }
 
-    /// Attention of `x (batch * tq, D)` over precomputed keys and values.
-    #[allow(clippy::too_many_arguments)]
-    pub fn forward(&self, p: ParamValues<'_>, x: &[f32], batch: usize, tq: usize, kv: &KeyValues, tk: usize, mask: Option<&[bool]>, rope: Option<&Rope>, a: &mut AttentionActs) {
+    /// Attention of the queries of `inputs.x` over its precomputed keys and values.
+    pub fn forward(&self, p: ParamValues<'_>, inputs: &AttentionInputs<'_>, a: &mut AttentionActs) {
+        let AttentionInputs { x, batch, tq, kv, tk, mask, rope, .. } = *inputs;
         let (n, inner) = (batch * tq, self.dims.inner());
         if a.out.len() != n * self.dims.dim || a.p.len() != batch * self.dims.heads * tq * tk {
             *a = AttentionActs::new(batch, tq, tk, &self.dims);
@@ -224,23 +246,8 @@ impl Attention {
     /// Backward: writes `dx = d(x)` and adds `dctx += d(ctx)`; for self-attention (the context
     /// is `x`) the caller passes `None` and both parts land in `dx`.
     #[allow(clippy::too_many_arguments)]
-    pub fn backward(
-        &self,
-        p: ParamValues<'_>,
-        g: &mut Grads<'_>,
-        x: &[f32],
-        ctx: &[f32],
-        batch: usize,
-        tq: usize,
-        kv: &KeyValues,
-        tk: usize,
-        rope: Option<&Rope>,
-        a: &AttentionActs,
-        d_out: &[f32],
-        dx: &mut [f32],
-        dctx: Option<&mut [f32]>,
-        scratch: &mut AttentionScratch,
-    ) {
+    pub fn backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, inputs: &AttentionInputs<'_>, a: &AttentionActs, d_out: &[f32], dx: &mut [f32], dctx: Option<&mut [f32]>, scratch: &mut AttentionScratch) {
+        let AttentionInputs { x, ctx, batch, tq, kv, tk, rope, .. } = *inputs;
         let (n, m, inner) = (batch * tq, batch * tk, self.dims.inner());
         scratch.ensure(n, m, inner);
         self.o.backward(p, g, &a.o, n, d_out, Some(&mut scratch.d_o), false);
@@ -324,6 +331,18 @@ pub struct BlockContext<'a> {
     pub ctx_mask: &'a [bool],
     /// RoPE over the token positions.
     pub rope: &'a Rope,
+}
+
+impl BlockContext<'_> {
+    /// Self-attention of `h (batch * tokens, D)` over its own keys and values, with RoPE.
+    fn self_inputs<'b>(&'b self, h: &'b [f32], kv: &'b KeyValues) -> AttentionInputs<'b> {
+        AttentionInputs { x: h, ctx: h, batch: self.batch, tq: self.tokens, kv, tk: self.tokens, mask: None, rope: Some(self.rope) }
+    }
+
+    /// Cross-attention of `h (batch * tokens, D)` over the context's keys and values, masked.
+    fn cross_inputs<'b>(&'b self, h: &'b [f32], kv: &'b KeyValues) -> AttentionInputs<'b> {
+        AttentionInputs { x: h, ctx: self.ctx, batch: self.batch, tq: self.tokens, kv, tk: self.ctx_tokens, mask: Some(self.ctx_mask), rope: None }
+    }
 }
 
 /// Saved activations of one block (all `(batch * tokens, D)` unless noted). The block's input
@@ -420,11 +439,11 @@ impl DitBlock {
         let m = &a.modulation;
         layer_norm_modulated_forward(x_in, d.dim, d.eps, c.segments, &m.msa.shift, &m.msa.scale, &mut a.ln1_xhat, &mut a.ln1_rstd, &mut a.h1);
         self.self_attn.key_values(p, &a.h1, n, Some(c.rope), &mut a.self_kv);
-        self.self_attn.forward(p, &a.h1, c.batch, c.tokens, &a.self_kv, c.tokens, None, Some(c.rope), &mut a.self_attn);
+        self.self_attn.forward(p, &c.self_inputs(&a.h1, &a.self_kv), &mut a.self_attn);
         gated_residual_forward(x_in, &a.self_attn.out, d.dim, c.segments, &a.modulation.msa.gate, &mut a.x1);
 
         layer_norm_affine_forward(&a.x1, n, d.dim, d.eps, p.get(self.norm2_weight), p.get(self.norm2_bias), &mut a.ln2_xhat, &mut a.ln2_rstd, &mut a.h2);
-        self.cross_attn.forward(p, &a.h2, c.batch, c.tokens, &a.cross_kv, c.ctx_tokens, Some(c.ctx_mask), None, &mut a.cross_attn);
+        self.cross_attn.forward(p, &c.cross_inputs(&a.h2, &a.cross_kv), &mut a.cross_attn);
         add(&a.x1, &a.cross_attn.out, &mut a.x2);
 
         let m = &a.modulation;
@@ -459,13 +478,13 @@ impl DitBlock {
         layer_norm_modulated_backward(&s.d_h, &a.ln3_xhat, &a.ln3_rstd, d.dim, c.segments, &m.ffn.scale, dx, &mut dm.ffn.shift, &mut dm.ffn.scale);
 
         // x2 = x1 + cross(LN_affine(x1)); dx now holds d(x2)
-        self.cross_attn.backward(p, g, &a.h2, c.ctx, c.batch, c.tokens, &a.cross_kv, c.ctx_tokens, None, &a.cross_attn, dx, &mut s.d_h, Some(dctx), &mut s.attn);
+        self.cross_attn.backward(p, g, &c.cross_inputs(&a.h2, &a.cross_kv), &a.cross_attn, dx, &mut s.d_h, Some(dctx), &mut s.attn);
         let (dw, db) = g.pair(self.norm2_weight, self.norm2_bias);
         layer_norm_affine_backward(&s.d_h, &a.ln2_xhat, &a.ln2_rstd, n, d.dim, p.get(self.norm2_weight), dx, dw, db);
 
         // x1 = x_in + gate_msa * self(h1); dx now holds d(x1)
         gated_residual_backward(dx, &a.self_attn.out, d.dim, c.segments, &m.msa.gate, &mut s.d_branch, &mut dm.msa.gate);
-        self.self_attn.backward(p, g, &a.h1, &a.h1, c.batch, c.tokens, &a.self_kv, c.tokens, Some(c.rope), &a.self_attn, &s.d_branch, &mut s.d_h, None, &mut s.attn);
+        self.self_attn.backward(p, g, &c.self_inputs(&a.h1, &a.self_kv), &a.self_attn, &s.d_branch, &mut s.d_h, None, &mut s.attn);
         layer_norm_modulated_backward(&s.d_h, &a.ln1_xhat, &a.ln1_rstd, d.dim, c.segments, &m.msa.scale, dx, &mut dm.msa.shift, &mut dm.msa.scale);
     }
 }

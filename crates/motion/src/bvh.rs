@@ -394,6 +394,8 @@ impl<'a, I: Iterator<Item = (usize, &'a str)>> Parser<'a, I> {
             for t in line.split_ascii_whitespace() {
                 let v = parse_f64(t).ok_or_else(|| self.err(i, format!("bad number `{}`", clip(t))))?;
                 let k = values.len() - before;
+                // Written as "not within" so that NaN, which fails every comparison, is caught too.
+                #[allow(clippy::neg_cmp_op_on_partial_ord)]
                 if k < channels && !(v.abs() <= limits[k]) {
                     let (joint, channel) = kinds[k];
                     let unit = if matches!(channel, Channel::Rotation(_)) { "deg" } else { "units" };

@@ -241,17 +241,18 @@ pub fn retarget_folder(input: &Path, out: &Path, ext: &str, spec: &RobotSpec, op
 
 /// `wbwam bench --only retarget`: retargeting speed on one core, end to end (read, canonicalize,
 /// IK, ground) and IK alone, on the two LAFAN1 clips of `data/humanoid/lafan1_human_bvh`, else (no
-/// such folder) on two clips of the synthetic source written into `tmp`.
-pub fn bench_retarget(spec: &RobotSpec, data: &Path, tmp: &Path) -> Result<RetargetBench, PipelineError> {
+/// such folder) on two clips of the synthetic source written into a temporary folder.
+pub fn bench_retarget(spec: &RobotSpec, data: &Path) -> Result<RetargetBench, PipelineError> {
+    let tmp = tempfile::tempdir().map_err(|source| PipelineError::Folder { path: std::env::temp_dir(), source })?;
     let mut files = motion_files(&data.join("humanoid/lafan1_human_bvh")).unwrap_or_default();
     let (what, profile) = if files.is_empty() {
-        files = wbwam_motion::synthetic::write_dataset(tmp, 0, 2, 20.0, 30.0)?;
+        files = wbwam_motion::synthetic::write_dataset(tmp.path(), 0, 2, 20.0, 30.0)?;
         ("synthetic (no LAFAN1 clips in the data folder)", None)
     } else {
         ("LAFAN1 dance1 + walk4", RigProfile::by_name("lafan1"))
     };
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("a one-thread pool");
-    let mut b = RetargetBench { data: what.into(), frames: 0, total_seconds: 0.0, ik_seconds: 0.0 };
+    let mut b = RetargetBench { data: what.into(), frames: 0, total_seconds: 0.0, ik_seconds: 0.0, end_to_end_fps_per_core: 0.0, ik_fps_per_core: 0.0 };
     pool.install(|| {
         for f in &files {
             let t0 = Instant::now();
@@ -265,6 +266,7 @@ pub fn bench_retarget(spec: &RobotSpec, data: &Path, tmp: &Path) -> Result<Retar
             b.total_seconds += t0.elapsed().as_secs_f64();
             b.frames += done.report.frames;
         }
+        (b.end_to_end_fps_per_core, b.ik_fps_per_core) = (b.frames as f64 / b.total_seconds, b.frames as f64 / b.ik_seconds);
         Ok(b)
     })
 }
@@ -280,12 +282,16 @@ pub struct RetargetBench {
     pub total_seconds: f64,
     /// Seconds in the IK (targets, both stages, both starts, report).
     pub ik_seconds: f64,
+    /// Frames per second end to end.
+    pub end_to_end_fps_per_core: f64,
+    /// Frames per second of the IK alone.
+    pub ik_fps_per_core: f64,
 }
 
 impl RetargetBench {
     /// The figures as a text table, with GMR's for comparison; `cpu` names the machine.
     pub fn table(&self, cpu: &str) -> String {
-        let (e2e, ik) = (self.frames as f64 / self.total_seconds, self.frames as f64 / self.ik_seconds);
+        let (e2e, ik) = (self.end_to_end_fps_per_core, self.ik_fps_per_core);
         format!(
             "retargeting onto the G1, one core of {cpu}, data: {}\n\
              \x20 end to end (read BVH, canonicalize, FK, two-stage IK, ground): {e2e:>7.0} frames/s ({} frames in {:.2} s)\n\

@@ -138,6 +138,22 @@ pub enum LimitSet {
     IkModel,
 }
 
+/// A limit-set name that is neither `hardware` nor `ik-model`.
+#[derive(Debug, thiserror::Error)]
+#[error("unknown limit set {0:?}; limit sets: hardware, ik-model")]
+pub struct UnknownLimitSet(pub String);
+
+impl std::str::FromStr for LimitSet {
+    type Err = UnknownLimitSet;
+    fn from_str(s: &str) -> Result<LimitSet, UnknownLimitSet> {
+        match s {
+            "hardware" => Ok(LimitSet::Hardware),
+            "ik-model" => Ok(LimitSet::IkModel),
+            _ => Err(UnknownLimitSet(s.to_string())),
+        }
+    }
+}
+
 /// Retargeting settings.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct RetargetOptions {
@@ -472,4 +488,16 @@ pub fn canonical_root_from_robot(config: &IkConfig, root_pos: wbwam_motion::Vec3
         .map_or(Quat::IDENTITY, |e| e.rot_offset);
     let back = Y_UP_TO_Z_UP.conj();
     (back.rotate(root_pos), (back * root_quat * offset.conj()).normalize())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::LimitSet;
+
+    #[test]
+    fn limit_sets_parse_by_their_command_line_names() {
+        assert_eq!("hardware".parse::<LimitSet>().unwrap(), LimitSet::Hardware);
+        assert_eq!("ik-model".parse::<LimitSet>().unwrap(), LimitSet::IkModel);
+        assert!("ik_model".parse::<LimitSet>().unwrap_err().to_string().contains("hardware, ik-model"));
+    }
 }

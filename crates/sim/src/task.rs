@@ -109,6 +109,36 @@ impl std::str::FromStr for TaskKind {
     }
 }
 
+/// The tasks a command runs: one, or `all` four.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TaskSet {
+    /// One task.
+    One(TaskKind),
+    /// All of [`TaskKind::ALL`].
+    All,
+}
+
+impl TaskSet {
+    /// The tasks, in [`TaskKind::ALL`] order.
+    pub fn tasks(self) -> Vec<TaskKind> {
+        match self {
+            TaskSet::One(t) => vec![t],
+            TaskSet::All => TaskKind::ALL.to_vec(),
+        }
+    }
+}
+
+impl std::str::FromStr for TaskSet {
+    type Err = UnknownTask;
+    fn from_str(s: &str) -> Result<TaskSet, UnknownTask> {
+        if s == "all" {
+            Ok(TaskSet::All)
+        } else {
+            s.parse().map(TaskSet::One)
+        }
+    }
+}
+
 /// Colours of the variations.
 pub const COLORS: [(&str, [f64; 4]); 5] = [
     ("red", [0.85, 0.15, 0.12, 1.0]),
@@ -528,6 +558,16 @@ pub fn score(points: &[f64], max_points: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_task_set_parses_every_task_name_and_all() {
+        for t in TaskKind::ALL {
+            assert_eq!(t.name().parse::<TaskSet>().unwrap().tasks(), vec![t]);
+        }
+        assert_eq!("all".parse::<TaskSet>().unwrap().tasks(), TaskKind::ALL.to_vec());
+        let e = "box".parse::<TaskSet>().unwrap_err().to_string();
+        assert!(e.contains("\"box\"") && e.contains("toy-transfer"), "{e}");
+    }
 
     fn world(layout: &Layout) -> WorldState {
         WorldState {
