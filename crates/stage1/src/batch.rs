@@ -1,10 +1,10 @@
 //! Batches for the Motion Expert: normalized windows split into history and future, with the
 //! text token embeddings of each window's sequence.
 
-use rand::Rng;
 use serde::{Deserialize, Serialize};
 use wbwam_corpus::sampler::{WindowSampler, FUTURE, HISTORY, WINDOW};
 use wbwam_corpus::store::Corpus;
+use wbwam_motion::mirror::{mirror_text, mirrored_dim};
 use wbwam_motion::skeleton::POSE_DIM;
 use wbwam_text::cache::TextCache;
 
@@ -72,6 +72,34 @@ impl Normalizer {
         Ok(Normalizer { mean, std, target, future_scale })
     }
 
+    /// The normalization of the corpus and its mirror image in equal parts (for training with
+    /// [`crate::config::DataSection::mirror`]): per dimension the mean of the two means, the
+    /// variance of the equal mixture (`(var + var') / 2 + ((mean - mean') / 2)^2`), and the RMS of
+    /// the two future scales, where `'` is the dimension's mirror partner (sign flipped for y, z).
+    pub fn mirror_symmetric(&self) -> Normalizer {
+        let partner = |v: &[f32], signed: bool| -> Vec<f32> {
+            let mut out = vec![0.0; POSE_DIM];
+            for (k, &x) in v.iter().enumerate() {
+                let (to, sign) = mirrored_dim(k);
+                out[to] = if signed { sign * x } else { x };
+            }
+            out
+        };
+        let (mean_m, std_m, scale_m) = (partner(&self.mean, true), partner(&self.std, false), partner(&self.future_scale, false));
+        let mean: Vec<f32> = (0..POSE_DIM).map(|k| 0.5 * (self.mean[k] + mean_m[k])).collect();
+        let std: Vec<f32> = (0..POSE_DIM)
+            .map(|k| {
+                let half_gap = 0.5 * (self.mean[k] - mean_m[k]);
+                (0.5 * (self.std[k].powi(2) + std_m[k].powi(2)) + half_gap * half_gap).sqrt().max(MIN_STD)
+            })
+            .collect();
+        let future_scale = match self.target {
+            FutureTarget::Absolute => std.clone(),
+            FutureTarget::Delta => (0..POSE_DIM).map(|k| (0.5 * (self.future_scale[k].powi(2) + scale_m[k].powi(2))).sqrt().max(MIN_STD)).collect(),
+        };
+        Normalizer { mean, std, target: self.target, future_scale }
+    }
+
     /// Normalizes history frames `(T, 63)` in place.
     pub fn normalize_history(&self, frames: &mut [f32]) {
         for f in frames.chunks_exact_mut(POSE_DIM) {
@@ -126,24 +154,33 @@ pub struct TextTable {
     cache: TextCache,
     /// Cache rows of each sequence's texts (empty: use the empty string's row).
     rows: Vec<Vec<usize>>,
+    /// The same for the texts' mirror images; empty unless opened with `mirror`.
+    mirrored_rows: Vec<Vec<usize>>,
     empty: usize,
 }
 
 impl TextTable {
-    /// Opens the cache of `encoder` beside the corpus and resolves every sequence's texts.
-    pub fn open(corpus: &Corpus, encoder: &str) -> Result<TextTable> {
+    /// Opens the cache of `encoder` beside the corpus and resolves every sequence's texts, and
+    /// with `mirror` their mirror images ([`mirror_text`]) too.
+    pub fn open(corpus: &Corpus, encoder: &str, mirror: bool) -> Result<TextTable> {
         let cache = TextCache::open(corpus.dir(), encoder)?;
         let missing = |what: String| Stage1Error::TextMissing { cache: cache.dir().to_path_buf(), what };
         let empty = cache.row("").ok_or_else(|| missing("no row for the empty string".into()))?;
-        let mut rows = Vec::with_capacity(corpus.sequences().len());
-        for e in corpus.sequences() {
-            let mut r = Vec::with_capacity(e.texts.len());
-            for t in &e.texts {
-                r.push(cache.row(t).ok_or_else(|| missing(format!("text {t:?} of sequence {} is not cached (the cache is older than the corpus)", e.id)))?);
+        let resolve = |text_of: &dyn Fn(&str) -> String| -> Result<Vec<Vec<usize>>> {
+            let mut rows = Vec::with_capacity(corpus.sequences().len());
+            for e in corpus.sequences() {
+                let mut r = Vec::with_capacity(e.texts.len());
+                for t in &e.texts {
+                    let t = text_of(t);
+                    r.push(cache.row(&t).ok_or_else(|| missing(format!("text {t:?} of sequence {} is not cached (the cache is older than the corpus or than mirroring: run `wbwam text embed` again)", e.id)))?);
+                }
+                rows.push(r);
             }
-            rows.push(r);
-        }
-        Ok(TextTable { cache, rows, empty })
+            Ok(rows)
+        };
+        let rows = resolve(&|t| t.to_string())?;
+        let mirrored_rows = if mirror { resolve(&mirror_text)? } else { Vec::new() };
+        Ok(TextTable { cache, rows, mirrored_rows, empty })
     }
 
     /// Token width of the encoder.
@@ -161,9 +198,10 @@ impl TextTable {
         self.cache.encoder()
     }
 
-    /// The cache row for sequence `seq`: `choice` picks among its texts (training draws it).
-    fn row_of(&self, seq: usize, choice: Option<u32>) -> usize {
-        let rows = &self.rows[seq];
+    /// The cache row for sequence `seq`: `choice` picks among its texts (training draws it);
+    /// `mirrored` takes the text's mirror image (the table must be opened with `mirror`).
+    fn row_of(&self, seq: usize, choice: Option<u32>, mirrored: bool) -> usize {
+        let rows = if mirrored { &self.mirrored_rows[seq] } else { &self.rows[seq] };
         match (rows.len(), choice) {
             (0, _) => self.empty,
             (n, Some(c)) => rows[c as usize % n],
@@ -171,10 +209,10 @@ impl TextTable {
         }
     }
 
-    /// Fills sample `b` of `out` with sequence `seq`'s text.
-    pub fn fill(&self, seq: usize, choice: Option<u32>, b: usize, out: &mut TextBatch) {
+    /// Fills sample `b` of `out` with sequence `seq`'s text, or its mirror image.
+    pub fn fill(&self, seq: usize, choice: Option<u32>, mirrored: bool, b: usize, out: &mut TextBatch) {
         let (l, d) = (self.max_tokens(), self.dim());
-        let (tokens, len) = self.cache.padded(self.row_of(seq, choice));
+        let (tokens, len) = self.cache.padded(self.row_of(seq, choice, mirrored));
         out.tokens[b * l * d..(b + 1) * l * d].copy_from_slice(tokens);
         for (j, m) in out.mask[b * l..(b + 1) * l].iter_mut().enumerate() {
             *m = j < len;
@@ -216,14 +254,53 @@ impl MotionBatch {
     }
 }
 
-/// A random text choice for training (uniform over a sequence's texts).
-pub fn draw_choice(rng: &mut impl Rng) -> Option<u32> {
-    Some(rng.gen())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use wbwam_motion::mirror::mirror_pose;
+
+    /// Per-dimension mean and population standard deviation.
+    fn stats(frames: &[Vec<f32>]) -> (Vec<f32>, Vec<f32>) {
+        let n = frames.len() as f64;
+        let mean: Vec<f64> = (0..POSE_DIM).map(|k| frames.iter().map(|f| f[k] as f64).sum::<f64>() / n).collect();
+        let std = (0..POSE_DIM).map(|k| (frames.iter().map(|f| (f[k] as f64 - mean[k]).powi(2)).sum::<f64>() / n).sqrt() as f32).collect();
+        (mean.iter().map(|&m| m as f32).collect(), std)
+    }
+
+    fn mirrored(f: &[f32]) -> Vec<f32> {
+        let mut out = vec![0.0; POSE_DIM];
+        mirror_pose(f, &mut out);
+        out
+    }
+
+    #[test]
+    fn the_mirror_symmetric_normalizer_holds_the_statistics_of_the_data_and_its_mirror_image() {
+        // A lopsided distribution: every dimension has its own offset and spread.
+        let frames: Vec<Vec<f32>> =
+            (0..300).map(|t| (0..POSE_DIM).map(|k| ((t * 31 + k * 17) as f32 * 0.013).sin() * (1.0 + k as f32 * 0.02) + 0.3 * (k % 5) as f32).collect()).collect();
+        let (mean, std) = stats(&frames);
+        let both: Vec<Vec<f32>> = frames.iter().cloned().chain(frames.iter().map(|f| mirrored(f))).collect();
+        let (mean_both, std_both) = stats(&both);
+        let sym = Normalizer { mean, std: std.clone(), target: FutureTarget::Absolute, future_scale: std }.mirror_symmetric();
+        for k in 0..POSE_DIM {
+            assert!((sym.mean[k] - mean_both[k]).abs() < 1e-5, "mean {k}: {} vs {}", sym.mean[k], mean_both[k]);
+            assert!((sym.std[k] - std_both[k]).abs() < 1e-5, "std {k}: {} vs {}", sym.std[k], std_both[k]);
+        }
+        assert_eq!(sym.future_scale, sym.std);
+        // With it, normalizing commutes with mirroring (up to the mirror's sign flips).
+        let x = &frames[7];
+        let mut a = mirrored(x);
+        sym.normalize_history(&mut a);
+        let mut b = x.clone();
+        sym.normalize_history(&mut b);
+        for (u, v) in a.iter().zip(mirrored(&b)) {
+            assert!((u - v).abs() < 1e-4, "{u} vs {v}");
+        }
+        let delta = Normalizer { target: FutureTarget::Delta, future_scale: (0..POSE_DIM).map(|k| 0.1 + k as f32 * 0.01).collect(), ..sym }.mirror_symmetric();
+        for k in 0..POSE_DIM {
+            assert_eq!(delta.future_scale[k], delta.future_scale[mirrored_dim(k).0], "a symmetric future scale, dim {k}");
+        }
+    }
 
     #[test]
     fn future_round_trips_and_delta_zero_is_static() {

@@ -50,6 +50,11 @@ pub struct DataSection {
     /// What the model predicts for the future: `delta` (from the last history frame) or `absolute`.
     #[serde(default = "default_target")]
     pub future: FutureTarget,
+    /// Left-right mirroring as an augmentation: each training window is mirrored with
+    /// probability 1/2 ([`wbwam_motion::mirror`]) and conditioned on its text's mirror image;
+    /// the normalization is made symmetric to match. Held-out windows are never mirrored.
+    #[serde(default)]
+    pub mirror: bool,
 }
 
 fn default_target() -> FutureTarget {

@@ -192,7 +192,7 @@ pub fn sample_windows(
         let mut tb = text.batch(b);
         for (i, &(seq, start)) in chunk.iter().enumerate() {
             mb.set(i, &corpus.poses(seq)[start * POSE_DIM..(start + WINDOW) * POSE_DIM], norm);
-            text.fill(seq, None, i, &mut tb);
+            text.fill(seq, None, false, i, &mut tb);
         }
         let mut x = vec![0.0f32; b * per];
         for (i, xi) in x.chunks_exact_mut(per).enumerate() {
@@ -327,7 +327,7 @@ pub fn evaluate_checkpoint(dir: &std::path::Path, corpus: Option<&std::path::Pat
     let ck = crate::checkpoint::load(dir)?;
     let corpus_dir = corpus.map(std::path::Path::to_path_buf).unwrap_or_else(|| ck.state.corpus.clone());
     let c = Corpus::open(&corpus_dir)?;
-    let text = TextTable::open(&c, &ck.state.encoder)?;
+    let text = TextTable::open(&c, &ck.state.encoder, false)?;
     let total = heldout_windows(&c, opts.stride, opts.max_windows).len() * opts.steps.len() * opts.noise_scales.len();
     let mut done = 0;
     let report = evaluate(&ck.model, &ck.store, &c, &text, &ck.normalizer, opts, &mut |n| {

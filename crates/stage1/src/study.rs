@@ -27,7 +27,7 @@ pub struct StudyRow {
 /// Trains `base` once per subset percent (output under `base.train.out/subset-P`) and evaluates.
 pub fn scaling_study(base: &Stage1Config, corpus: &Corpus, percents: &[u32], eval: &EvalOptions, on_event: &mut dyn FnMut(u32, Event<'_>)) -> Result<Vec<StudyRow>> {
     let mut rows = vec![];
-    let text = TextTable::open(corpus, &base.data.encoder)?;
+    let text = TextTable::open(corpus, &base.data.encoder, false)?;
     for &p in percents {
         let mut c = base.clone();
         c.data.subset = p;

@@ -1,6 +1,6 @@
 //! The pretraining loop: flow matching on corpus windows with AdamW, exactly resumable.
 //!
-//! Every random draw of step `k` (flow times, noise, text choices) comes from a generator
+//! Every random draw of step `k` (flow times, noise, text choices, mirroring) comes from a generator
 //! seeded by `(seed, k)`, and the window sampler is replayed to the number of windows drawn,
 //! so a resumed run takes the same steps as an uninterrupted one.
 
@@ -8,13 +8,14 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde::Serialize;
-use wbwam_corpus::sampler::{WindowSampler, FUTURE};
+use wbwam_corpus::sampler::{WindowSampler, FUTURE, WINDOW};
 use wbwam_corpus::store::Corpus;
 use wbwam_engine::optim::{clip_grad_norm, AdamW};
 use wbwam_engine::params::ParamStore;
 use wbwam_models::flow;
 use wbwam_models::init::InitRng;
 use wbwam_models::motion_expert::{MotionActs, MotionExpert, MotionInputs, MotionScratch, TextInputs};
+use wbwam_motion::mirror::mirror_poses_in_place;
 use wbwam_motion::skeleton::POSE_DIM;
 
 use crate::batch::{MotionBatch, Normalizer, TextBatch, TextTable};
@@ -80,6 +81,8 @@ pub struct Trainer<'c> {
     acts: MotionActs,
     scratch: MotionScratch,
     batch: MotionBatch,
+    /// One window `(48, 63)` being mirrored.
+    mirror_window: Vec<f32>,
     text_batch: TextBatch,
     heldout: Vec<(usize, usize)>,
 }
@@ -92,7 +95,7 @@ impl<'c> Trainer<'c> {
     /// A fresh run, or the continuation of the checkpoint in `resume`.
     pub fn new(config: &Stage1Config, corpus: &'c Corpus, resume: Option<&Path>) -> Result<Trainer<'c>> {
         let mc = config.model_config().map_err(|source| Stage1Error::Model { path: PathBuf::from("[model]"), source })?;
-        let text = TextTable::open(corpus, &config.data.encoder)?;
+        let text = TextTable::open(corpus, &config.data.encoder, config.data.mirror)?;
         if text.dim() != mc.text_dim {
             return Err(Stage1Error::TextDim { encoder: text.encoder().to_string(), dim: text.dim(), expected: mc.text_dim });
         }
@@ -107,7 +110,8 @@ impl<'c> Trainer<'c> {
         let (opt, normalizer, step, windows_drawn) = match resume {
             None => {
                 model.init(&mut store, t.seed);
-                let normalizer = Normalizer::fit(corpus, &train_idx, config.data.future, t.seed)?;
+                let fitted = Normalizer::fit(corpus, &train_idx, config.data.future, t.seed)?;
+                let normalizer = if config.data.mirror { fitted.mirror_symmetric() } else { fitted };
                 (AdamW::new(store.len(), t.betas[0], t.betas[1], t.weight_decay), normalizer, 0, 0)
             }
             Some(dir) => {
@@ -141,6 +145,7 @@ impl<'c> Trainer<'c> {
             acts: MotionActs::default(),
             scratch: MotionScratch::default(),
             batch: MotionBatch::new(t.batch),
+            mirror_window: vec![0.0; WINDOW * POSE_DIM],
             heldout,
         })
     }
@@ -150,9 +155,17 @@ impl<'c> Trainer<'c> {
         let b = self.config.train.batch;
         for i in 0..b {
             let w = self.sampler.sample();
-            self.batch.set(i, w.poses, &self.normalizer);
+            // Drawn only when mirroring is on, so runs without it keep their random stream.
+            let mirrored = self.config.data.mirror && rng.below(2) == 1;
+            if mirrored {
+                self.mirror_window.copy_from_slice(w.poses);
+                mirror_poses_in_place(&mut self.mirror_window);
+                self.batch.set(i, &self.mirror_window, &self.normalizer);
+            } else {
+                self.batch.set(i, w.poses, &self.normalizer);
+            }
             let choice = rng.below(u32::MAX);
-            self.text.fill(w.seq, Some(choice), i, &mut self.text_batch);
+            self.text.fill(w.seq, Some(choice), mirrored, i, &mut self.text_batch);
         }
         self.windows_drawn += b as u64;
         let per = FUTURE * POSE_DIM;
@@ -218,7 +231,7 @@ impl<'c> Trainer<'c> {
             let mut tb = self.text.batch(b);
             for (i, &(seq, start)) in chunk.iter().enumerate() {
                 mb.set(i, &self.corpus.poses(seq)[start * POSE_DIM..(start + 48) * POSE_DIM], &self.normalizer);
-                self.text.fill(seq, None, i, &mut tb);
+                self.text.fill(seq, None, false, i, &mut tb);
             }
             let mut rng = InitRng::new(0xE7A1 + c as u64);
             let sigma: Vec<f32> = (0..b).map(|i| (i as f32 + 0.5) / b as f32).collect();

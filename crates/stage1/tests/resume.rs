@@ -89,7 +89,7 @@ fn resumed_run_equals_uninterrupted_and_loss_falls() {
     // The checkpoint loads and evaluates (baselines and model rows present, finite).
     let loaded = checkpoint::load(&ck).unwrap();
     assert_eq!(loaded.state.step, 4);
-    let text = wbwam_stage1::batch::TextTable::open(&c, "hash-test").unwrap();
+    let text = wbwam_stage1::batch::TextTable::open(&c, "hash-test", false).unwrap();
     let report = evaluate(&loaded.model, &loaded.store, &c, &text, &loaded.normalizer, &EvalOptions { steps: vec![2], noise_scales: vec![1.0], ..EvalOptions::default() }, &mut |_| {});
     assert!(report.windows > 0);
     assert_eq!(report.rows.len(), 3);
@@ -124,4 +124,46 @@ fn missing_text_cache_is_a_clear_error() {
     cfg.data.encoder = "not-embedded".into();
     let err = Trainer::new(&cfg, &c, None).err().expect("must fail").to_string();
     assert!(err.contains("text embed"), "{err}");
+}
+
+#[test]
+fn mirrored_training_resumes_exactly_and_conditions_on_mirrored_texts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let c = corpus(tmp.path());
+    let plain = config(c.dir(), &tmp.path().join("plain"), 6);
+    let mut cfg = config(c.dir(), &tmp.path().join("run"), 6);
+    cfg.data.mirror = true;
+    let t0 = Instant::now();
+
+    let mut straight = Trainer::new(&cfg, &c, None).unwrap();
+    let a: Vec<f32> = (0..6).map(|_| straight.train_step(t0, 0).unwrap().loss).collect();
+    let mut first = Trainer::new(&cfg, &c, None).unwrap();
+    let mut b: Vec<f32> = (0..3).map(|_| first.train_step(t0, 0).unwrap().loss).collect();
+    let ck = tmp.path().join("ck");
+    first.save(&ck).unwrap();
+    drop(first);
+    let mut resumed = Trainer::new(&cfg, &c, Some(&ck)).unwrap();
+    b.extend((0..3).map(|_| resumed.train_step(t0, 3).unwrap().loss));
+    assert_eq!(a, b, "a mirrored run resumes exactly (its mirror draws are part of each step's stream)");
+    let mut unmirrored = Trainer::new(&plain, &c, None).unwrap();
+    let u: Vec<f32> = (0..6).map(|_| unmirrored.train_step(t0, 0).unwrap().loss).collect();
+    assert_ne!(a, u, "mirroring changes the batches");
+    assert_eq!(checkpoint::load(&ck).unwrap().normalizer, Trainer::new(&cfg, &c, None).unwrap().normalizer, "the symmetric normalizer is saved");
+
+    // A sequence whose text says a side is conditioned on the other side's text when mirrored.
+    let table = wbwam_stage1::batch::TextTable::open(&c, "hash-test", true).unwrap();
+    let cache = wbwam_text::cache::TextCache::open(c.dir(), "hash-test").unwrap();
+    let (seq, text) = c
+        .sequences()
+        .iter()
+        .enumerate()
+        .find_map(|(i, e)| e.texts.first().filter(|t| wbwam_motion::mirror::mirror_text(t) != **t).map(|t| (i, t.clone())))
+        .expect("the synthetic source has a text that says a side");
+    let mut batch = table.batch(1);
+    table.fill(seq, Some(0), true, 0, &mut batch);
+    let (want, len) = cache.lookup(&wbwam_motion::mirror::mirror_text(&text)).unwrap();
+    assert_eq!(&batch.tokens[..len * 8], want, "{text:?} mirrored");
+    table.fill(seq, Some(0), false, 0, &mut batch);
+    let (want, len) = cache.lookup(&text).unwrap();
+    assert_eq!(&batch.tokens[..len * 8], want, "{text:?}");
 }

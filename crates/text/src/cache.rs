@@ -12,7 +12,8 @@
 //! ```
 //!
 //! Row 0 is always the empty string (its special tokens only): sequences without text train with
-//! it. A cache folder is written as `<name>.partial` and renamed into place, so readers see
+//! it. Beside every text the cache holds its mirror image ([`wbwam_motion::mirror::mirror_text`]:
+//! `left` and `right` swapped), which windows mirrored for training are conditioned on. A cache folder is written as `<name>.partial` and renamed into place, so readers see
 //! the old cache, the new one, or none. [`wbwam_corpus::store::Corpus::open`] reads only the files
 //! it knows, so the extra folder leaves the corpus readable and its checksums valid; a corpus
 //! rebuild (which replaces the whole directory) drops the cache with the texts it was made from.
@@ -38,6 +39,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 use wbwam_atomic::PartialDir;
 use wbwam_corpus::store::{Corpus, INDEX_FILE as CORPUS_INDEX_FILE};
+use wbwam_motion::mirror::mirror_text;
 
 /// Folder of the caches, relative to the corpus directory.
 pub const CACHE_DIR: &str = "text-embeddings";
@@ -103,7 +105,7 @@ pub struct TextCacheSummary {
     pub sequences_without_text: usize,
     /// Texts over all sequences, duplicates counted.
     pub text_occurrences: usize,
-    /// Unique texts stored, the empty string included.
+    /// Unique texts stored, the empty string and the mirror images included.
     pub unique_texts: usize,
     /// Texts that filled all [`MAX_TEXT_TOKENS`] tokens (most of them were truncated).
     pub at_max_tokens: usize,
@@ -115,7 +117,7 @@ impl TextCacheSummary {
     /// What was written, in one line for reports.
     pub fn summary(&self) -> String {
         format!(
-            "{}: {} unique texts (empty string included) of {} sequences ({} without text, {} text entries), \
+            "{}: {} unique texts (the empty string and mirror images included) of {} sequences ({} without text, {} text entries), \
              {} at the {MAX_TEXT_TOKENS}-token limit; {MAX_TEXT_TOKENS} x {} floats per text; {:.1} s ({:.0} texts/s)",
             self.dir.display(),
             self.unique_texts,
@@ -158,10 +160,13 @@ pub fn embed_corpus(
         }
         for t in &e.texts {
             occurrences += 1;
-            rows.entry(text_key(t)).or_insert_with(|| {
-                texts.push(t.clone());
-                texts.len() - 1
-            });
+            // Each text and its mirror image, for training windows mirrored left to right.
+            for text in [t.clone(), mirror_text(t)] {
+                rows.entry(text_key(&text)).or_insert_with(|| {
+                    texts.push(text);
+                    texts.len() - 1
+                });
+            }
         }
     }
 
@@ -502,22 +507,23 @@ mod tests {
         let long = "word ".repeat(50);
         let recs = vec![
             record("a", &["a person walks", "walking forward"]),
-            record("b", &["a person walks"]),
+            record("b", &["a person walks", "turn left"]),
             record("c", &[]),
             record("d", &[long.as_str(), "ünïcode text ✓"]),
         ];
         write_corpus(&dir, recs, CorpusMeta::default()).unwrap();
         let mut calls = vec![];
         let s = embed_corpus(&dir, &FakeEncoder, &mut |d, t| calls.push((d, t))).unwrap();
-        assert_eq!((s.sequences, s.sequences_without_text, s.text_occurrences, s.unique_texts), (4, 1, 5, 5));
+        // "turn left" brings its mirror image "turn right"; texts without a side are their own.
+        assert_eq!((s.sequences, s.sequences_without_text, s.text_occurrences, s.unique_texts), (4, 1, 6, 7));
         assert_eq!(s.at_max_tokens, 1);
-        assert_eq!(calls.first(), Some(&(0, 5)));
-        assert_eq!(calls.last(), Some(&(5, 5)));
+        assert_eq!(calls.first(), Some(&(0, 7)));
+        assert_eq!(calls.last(), Some(&(7, 7)));
 
         let c = TextCache::open(&dir, "fake-enc").unwrap();
-        assert_eq!((c.len(), c.dim(), c.max_tokens(), c.encoder()), (5, 3, MAX_TEXT_TOKENS, "fake-enc"));
+        assert_eq!((c.len(), c.dim(), c.max_tokens(), c.encoder()), (7, 3, MAX_TEXT_TOKENS, "fake-enc"));
         assert_eq!(c.texts()[0], "");
-        for t in ["a person walks", "walking forward", long.as_str(), "ünïcode text ✓", ""] {
+        for t in ["a person walks", "walking forward", "turn left", "turn right", long.as_str(), "ünïcode text ✓", ""] {
             let want = &FakeEncoder.encode(&[t]).unwrap()[0];
             let (got, len) = c.lookup(t).unwrap();
             assert_eq!((got, len), (want.tokens.as_slice(), want.len), "{t:?}");
