@@ -257,6 +257,8 @@ fn error_chain(e: &anyhow::Error) -> String {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    // A WBWAM_SIMD typo or a level the CPU lacks is an error, not a silent fallback.
+    wbwam_engine::simd::requested_level()?;
     match cli.command {
         Command::Demo { out, clips, seed, steps } => demo(&out, clips, seed, steps),
         Command::Motion(MotionCmd::Convert { input, rig, fps, out }) => convert(&input, &rig, fps, &out),
@@ -396,11 +398,15 @@ fn inspect(dir: &Path, preview: Option<&Path>) -> Result<()> {
 /// The Motion Expert benchmarks of the reference protocol (`../shared/reference/README.md`):
 /// train ms/step for `small` and the reference TRAIN config, 4-step sampling for INFER and `paper`.
 fn bench_engine(json: bool) -> Result<()> {
+    use wbwam_engine::simd;
     let threads = rayon::current_num_threads();
     println!("Motion Expert engine, fp32, {threads} threads of {} (reference protocol: medians after warm-ups):", cpu_model());
+    let env = simd::requested_level()?.map_or("unset".to_string(), |l| l.to_string());
+    println!("  levels: our kernels {} (WBWAM_SIMD {env}), gemm {} (CPU {}, build up to {})", simd::level(), simd::gemm_level(), simd::cpu_level(), simd::build_level());
     let b = wbwam_models::bench::EngineBench::run(threads, &mut |line| println!("  {line}"))?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&b)?);
+        let levels = serde_json::json!({"kernels": simd::level().name(), "gemm": simd::gemm_level().name(), "cpu": simd::cpu_level().name(), "build": simd::build_level().name()});
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({"engine": b, "cpu": cpu_model(), "simd": levels}))?);
     }
     Ok(())
 }
@@ -417,7 +423,7 @@ fn bench_corpus(data: Option<PathBuf>, corpus: Option<PathBuf>, json: bool) -> R
     if json {
         println!("{}", serde_json::to_string_pretty(&serde_json::json!({"corpus": b, "cpu": cpu_model()}))?);
     } else {
-        println!("corpus pipeline on one core of {}:", cpu_model());
+        println!("corpus pipeline on one core of {} (level: scalar, plain Rust for baseline x86-64):", cpu_model());
         print!("{}", b.table());
     }
     Ok(())

@@ -119,6 +119,7 @@ pub fn bench(data: Option<PathBuf>, json: bool) -> Result<()> {
         println!("{}", serde_json::json!({"retarget": b, "cpu": cpu}));
     } else {
         print!("{}", b.table(&cpu));
+        println!("  level: scalar (the IK is plain Rust for baseline x86-64; no engine kernels)");
     }
     Ok(())
 }

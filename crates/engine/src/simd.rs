@@ -1,26 +1,123 @@
-//! Runtime dispatch to AVX-512 and vectorizable scalar math.
+//! Runtime dispatch to AVX-512, AVX2 + FMA and vectorizable scalar math.
 //!
 //! The workspace builds for baseline x86-64 (SSE2), so plain loops would never use the wide
 //! registers of the machines this runs on. [`multiversion!`] compiles a function body again with
-//! AVX-512 and with AVX2 + FMA enabled and picks the widest copy at run time; the math below is
-//! branch-free `f32` code (no libm calls) so that LLVM vectorizes the loops that use it. (The
-//! matrix kernels in [`crate::matmul`] are AVX-512 intrinsics, with `gemm` as their fallback.)
+//! AVX-512 and with AVX2 + FMA enabled and picks the copy of [`level`] at run time; the math
+//! below is branch-free `f32` code (no libm calls) so that LLVM vectorizes the loops that use it.
+//! The matrix kernels in [`crate::matmul`] are intrinsics, one copy per level.
+//!
+//! The level is the CPU's, capped by the build (without the `avx512` feature, nothing of the
+//! engine, `gemm` included, runs AVX-512: an AVX2 measurement on an AVX-512 machine) and by the
+//! environment variable `WBWAM_SIMD` (`avx512`, `avx2` or `scalar`), which caps our own kernels
+//! only: `gemm` dispatches by itself ([`gemm_level`]).
 
-/// Whether the CPU runs the AVX-512 (F, VL, DQ, BW) code paths; detected once by `std`.
-#[inline]
-pub fn has_avx512() -> bool {
+use std::sync::OnceLock;
+
+/// An instruction-set level of the engine's kernels, narrowest first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum SimdLevel {
+    /// Baseline x86-64 (or another architecture): plain loops, `gemm` for products.
+    Scalar,
+    /// AVX2 and FMA: 8 lanes, 16 registers.
+    Avx2,
+    /// AVX-512 F, VL, DQ, BW and FMA: 16 lanes, 32 registers, mask registers.
+    Avx512,
+}
+
+impl SimdLevel {
+    /// The name `WBWAM_SIMD` and the benchmarks use.
+    pub fn name(self) -> &'static str {
+        match self {
+            SimdLevel::Scalar => "scalar",
+            SimdLevel::Avx2 => "avx2",
+            SimdLevel::Avx512 => "avx512",
+        }
+    }
+}
+
+impl std::fmt::Display for SimdLevel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A `WBWAM_SIMD` this process cannot honour.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum SimdError {
+    /// Not one of the level names.
+    #[error("WBWAM_SIMD={value}: expected avx512, avx2 or scalar")]
+    Unknown { value: String },
+    /// A level above what the CPU has or the build compiled.
+    #[error("WBWAM_SIMD={asked}: not on this CPU or build (the CPU runs {cpu}, the build compiles up to {build}; an AVX-512 build needs the `avx512` feature)")]
+    Unavailable { asked: SimdLevel, cpu: SimdLevel, build: SimdLevel },
+}
+
+impl std::str::FromStr for SimdLevel {
+    type Err = SimdError;
+    fn from_str(s: &str) -> Result<Self, SimdError> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "scalar" => Ok(SimdLevel::Scalar),
+            "avx2" => Ok(SimdLevel::Avx2),
+            "avx512" => Ok(SimdLevel::Avx512),
+            _ => Err(SimdError::Unknown { value: s.to_string() }),
+        }
+    }
+}
+
+/// The widest level this CPU runs; detected once by `std`.
+pub fn cpu_level() -> SimdLevel {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-            && std::arch::is_x86_feature_detected!("avx512dq")
-            && std::arch::is_x86_feature_detected!("avx512bw")
-            && std::arch::is_x86_feature_detected!("fma")
+        use std::arch::is_x86_feature_detected as has;
+        if has!("avx512f") && has!("avx512vl") && has!("avx512dq") && has!("avx512bw") && has!("fma") {
+            return SimdLevel::Avx512;
+        }
+        if has!("avx2") && has!("fma") {
+            return SimdLevel::Avx2;
+        }
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
+    SimdLevel::Scalar
+}
+
+/// The widest level this build compiles: AVX-512 with the `avx512` feature (the default).
+pub fn build_level() -> SimdLevel {
+    if cfg!(feature = "avx512") {
+        SimdLevel::Avx512
+    } else {
+        SimdLevel::Avx2
     }
+}
+
+/// The level `gemm` runs at: it picks AVX-512 by itself where the CPU has it and the build
+/// enabled it (its `x86-v4` feature, through our `avx512`), else AVX2 + FMA; `WBWAM_SIMD`
+/// does not reach it.
+pub fn gemm_level() -> SimdLevel {
+    cpu_level().min(build_level())
+}
+
+/// `WBWAM_SIMD` as asked, None when unset or empty; an error for an unknown name or a level
+/// above the CPU's or the build's. The CLI checks it at start so that a typo is an error.
+pub fn requested_level() -> Result<Option<SimdLevel>, SimdError> {
+    let Some(value) = std::env::var("WBWAM_SIMD").ok().filter(|v| !v.trim().is_empty()) else {
+        return Ok(None);
+    };
+    let asked: SimdLevel = value.parse()?;
+    let (cpu, build) = (cpu_level(), build_level());
+    if asked > cpu.min(build) {
+        return Err(SimdError::Unavailable { asked, cpu, build });
+    }
+    Ok(Some(asked))
+}
+
+/// The level our own kernels run at: the CPU's, capped by the build and by `WBWAM_SIMD` (an
+/// invalid `WBWAM_SIMD` is ignored here; see [`requested_level`]). Read once per process.
+#[inline]
+pub fn level() -> SimdLevel {
+    static LEVEL: OnceLock<SimdLevel> = OnceLock::new();
+    *LEVEL.get_or_init(|| {
+        let widest = cpu_level().min(build_level());
+        requested_level().ok().flatten().map_or(widest, |asked| asked.min(widest))
+    })
 }
 
 /// The CPU's model name from `/proc/cpuinfo` ("unknown CPU" elsewhere), for benchmark reports:
@@ -32,21 +129,8 @@ pub fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown CPU".into())
 }
 
-/// Whether the CPU has AVX2 and FMA (the middle tier of [`multiversion!`]).
-#[inline]
-pub fn has_avx2_fma() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
 /// Defines `fn name(args) -> ret` whose body is compiled three times, for AVX-512, for AVX2 +
-/// FMA and for the baseline target, and runs the widest copy the CPU supports. The body is an
+/// FMA and for the baseline target, and runs the copy of [`level`]. The body is an
 /// `#[inline(always)]` inner function, so everything it calls with `#[inline(always)]` (the
 /// math below) is vectorized with the wide registers too, and `f32::mul_add` becomes one FMA
 /// instruction (only the baseline copy, for CPUs older than 2013, pays a libm call for it).
@@ -66,13 +150,13 @@ macro_rules! multiversion {
                 unsafe fn avx2($($arg: $ty),*) $(-> $ret)? {
                     imp($($arg),*)
                 }
-                if $crate::simd::has_avx512() {
-                    // SAFETY: the CPU supports every feature `wide` is compiled with.
-                    return unsafe { wide($($arg),*) };
-                }
-                if $crate::simd::has_avx2_fma() {
+                match $crate::simd::level() {
+                    // SAFETY: the CPU supports every feature `wide` is compiled with (level
+                    // never exceeds what it detected).
+                    $crate::simd::SimdLevel::Avx512 => return unsafe { wide($($arg),*) },
                     // SAFETY: as above, for `avx2`.
-                    return unsafe { avx2($($arg),*) };
+                    $crate::simd::SimdLevel::Avx2 => return unsafe { avx2($($arg),*) },
+                    $crate::simd::SimdLevel::Scalar => {}
                 }
             }
             imp($($arg),*)
@@ -228,6 +312,19 @@ mod tests {
         fn sum_of_exp(x: &[f32]) -> f32 {
             x.iter().map(|&v| exp(v)).sum()
         }
+    }
+
+    #[test]
+    fn levels_parse_order_and_cap() {
+        assert_eq!("AVX2".parse::<SimdLevel>(), Ok(SimdLevel::Avx2));
+        assert_eq!(" scalar".parse::<SimdLevel>(), Ok(SimdLevel::Scalar));
+        assert!(matches!("sse4".parse::<SimdLevel>(), Err(SimdError::Unknown { .. })));
+        assert!(SimdLevel::Scalar < SimdLevel::Avx2 && SimdLevel::Avx2 < SimdLevel::Avx512);
+        for l in [SimdLevel::Scalar, SimdLevel::Avx2, SimdLevel::Avx512] {
+            assert_eq!(l.name().parse::<SimdLevel>(), Ok(l));
+        }
+        assert!(level() <= cpu_level().min(build_level()));
+        assert_eq!(gemm_level(), cpu_level().min(build_level()));
     }
 
     #[test]
