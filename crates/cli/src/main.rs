@@ -398,14 +398,10 @@ fn inspect(dir: &Path, preview: Option<&Path>) -> Result<()> {
 /// The Motion Expert benchmarks of the reference protocol (`../shared/reference/README.md`):
 /// train ms/step for `small` and the reference TRAIN config, 4-step sampling for INFER and `paper`.
 fn bench_engine(json: bool) -> Result<()> {
-    use wbwam_engine::simd;
-    let threads = rayon::current_num_threads();
-    println!("Motion Expert engine, fp32, {threads} threads of {} (reference protocol: medians after warm-ups):", cpu_model());
-    let env = simd::requested_level()?.map_or("unset".to_string(), |l| l.to_string());
-    println!("  levels: our kernels {} (WBWAM_SIMD {env}), gemm {} (CPU {}, build up to {})", simd::level(), simd::gemm_level(), simd::cpu_level(), simd::build_level());
+    let (threads, levels) = (rayon::current_num_threads(), wbwam_engine::simd::levels());
+    println!("Motion Expert engine, fp32, {threads} threads of {} (reference protocol: medians after warm-ups):\n  levels: {levels}", cpu_model());
     let b = wbwam_models::bench::EngineBench::run(threads, &mut |line| println!("  {line}"))?;
     if json {
-        let levels = serde_json::json!({"kernels": simd::level().name(), "gemm": simd::gemm_level().name(), "cpu": simd::cpu_level().name(), "build": simd::build_level().name()});
         println!("{}", serde_json::to_string_pretty(&serde_json::json!({"engine": b, "cpu": cpu_model(), "simd": levels}))?);
     }
     Ok(())

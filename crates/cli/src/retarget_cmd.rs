@@ -118,8 +118,7 @@ pub fn bench(data: Option<PathBuf>, json: bool) -> Result<()> {
     if json {
         println!("{}", serde_json::json!({"retarget": b, "cpu": cpu}));
     } else {
-        print!("{}", b.table(&cpu));
-        println!("  level: scalar (the IK is plain Rust for baseline x86-64; no engine kernels)");
+        print!("{}  level: scalar (plain Rust for baseline x86-64; no engine kernels)\n", b.table(&cpu));
     }
     Ok(())
 }

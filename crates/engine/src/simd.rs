@@ -120,6 +120,34 @@ pub fn level() -> SimdLevel {
     })
 }
 
+/// The level of every part of the engine, as benchmark reports print them.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Levels {
+    /// Our kernels ([`level`]).
+    pub kernels: &'static str,
+    /// `gemm`'s ([`gemm_level`]).
+    pub gemm: &'static str,
+    /// The CPU's ([`cpu_level`]).
+    pub cpu: &'static str,
+    /// The build's widest ([`build_level`]).
+    pub build: &'static str,
+    /// `WBWAM_SIMD` when set to a valid level.
+    pub requested: Option<&'static str>,
+}
+
+/// The levels this process runs at.
+pub fn levels() -> Levels {
+    let requested = requested_level().ok().flatten().map(SimdLevel::name);
+    Levels { kernels: level().name(), gemm: gemm_level().name(), cpu: cpu_level().name(), build: build_level().name(), requested }
+}
+
+impl std::fmt::Display for Levels {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let env = self.requested.unwrap_or("unset");
+        write!(f, "our kernels {} (WBWAM_SIMD {env}), gemm {} (CPU {}, build up to {})", self.kernels, self.gemm, self.cpu, self.build)
+    }
+}
+
 /// The CPU's model name from `/proc/cpuinfo` ("unknown CPU" elsewhere), for benchmark reports:
 /// every figure says which CPU it ran on.
 pub fn cpu_model() -> String {
