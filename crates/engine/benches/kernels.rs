@@ -44,6 +44,19 @@ fn main() {
         let s = time(|| matmul_nt(m, k, n, &a, &b, Some(&bias), &mut c, false, 1));
         println!("  x W^T + b {m:>3} x {k:>4} x {n:>4} ({what:<14}) {:>7.1} GFLOP/s  {:>8.1} us", 2.0 * (m * k * n) as f64 / s / 1e9, s * 1e6);
     }
+    // The same products with the weight from memory, as in sampling (a model's weights are
+    // far larger than L3): one call on each of 32 weights in turn, 64 MiB to 200 MiB in all.
+    for (m, k, n, what) in [(48, 512, 1536, "infer qkv"), (48, 2048, 512, "infer ffn down"), (48, 512, 3072, "paper q/k/v")] {
+        let (a, bias) = (fill(m * k), fill(n));
+        let weights: Vec<Vec<f32>> = (0..32).map(|i| fill(n * k + i)[i..].to_vec()).collect();
+        let mut c = vec![0.0f32; m * n];
+        let mut next = 0;
+        let s = time(|| {
+            matmul_nt(m, k, n, &a, &weights[next], Some(&bias), &mut c, false, 1);
+            next = (next + 1) % weights.len();
+        });
+        println!("  x W^T + b {m:>3} x {k:>4} x {n:>4} ({what:<14}) {:>7.1} GFLOP/s  {:>8.1} us  W from memory", 2.0 * (m * k * n) as f64 / s / 1e9, s * 1e6);
+    }
     // One attention head inside a 4-head buffer: scores q k^T and the output P V.
     for (tq, tk, hd) in [(48, 48, 32), (48, 48, 64), (48, 16, 128)] {
         let inner = 4 * hd;
