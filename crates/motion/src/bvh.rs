@@ -10,7 +10,6 @@
 //! channel value, a rotation beyond [`MAX_ROTATION_DEG`] or a position beyond [`MAX_POSITION`] is
 //! an error naming the line, the channel and the value.
 
-use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use crate::rotation::{add, Axis, EulerOrder, Quat, Vec3};
@@ -30,8 +29,9 @@ pub enum BvhError {
     /// The file could not be read.
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
-    /// The file ends in `.gz` or starts with the gzip magic but does not inflate.
-    #[error("{path}: not a valid gzip stream: {source}")]
+    /// The file ends in `.gz` or starts with the gzip magic but does not inflate (corrupt, or
+    /// past the cap of [`crate::gzip`]).
+    #[error("{path}: cannot inflate: {source}")]
     Gzip { path: PathBuf, source: std::io::Error },
     /// A syntax or consistency problem at a line (1-based).
     #[error("{path}:{line}: {message}")]
@@ -210,11 +210,7 @@ pub fn read_text(path: &Path) -> Result<String, BvhError> {
                 source: std::io::Error::new(std::io::ErrorKind::InvalidData, "missing gzip magic bytes 1f 8b"),
             });
         }
-        let mut out = Vec::with_capacity(bytes.len() * 4);
-        flate2::read::MultiGzDecoder::new(&bytes[..])
-            .read_to_end(&mut out)
-            .map_err(|source| BvhError::Gzip { path: path.to_owned(), source })?;
-        out
+        crate::gzip::gunzip_capped(&bytes).map_err(|source| BvhError::Gzip { path: path.to_owned(), source })?
     } else {
         bytes
     };
@@ -619,5 +615,16 @@ mod tests {
         bytes.truncate(bytes.len() / 2);
         std::fs::write(&good, &bytes).unwrap();
         assert!(matches!(Bvh::read(&good), Err(BvhError::Gzip { .. })));
+        // A decompression bomb (a valid header, then 64 MiB of padding from 64 KiB) is refused at
+        // the cap, naming the file, instead of being inflated whole.
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        std::io::Write::write_all(&mut gz, SMALL.as_bytes()).unwrap();
+        std::io::Write::write_all(&mut gz, &vec![b' '; 64 << 20]).unwrap();
+        let bomb = dir.path().join("bomb.bvh.gz");
+        std::fs::write(&bomb, gz.finish().unwrap()).unwrap();
+        match Bvh::read(&bomb) {
+            Err(e @ BvhError::Gzip { .. }) => assert!(e.to_string().contains("bomb.bvh.gz") && e.to_string().contains("decompression bombs"), "{e}"),
+            other => panic!("expected the inflate cap, got {other:?}"),
+        }
     }
 }

@@ -7,6 +7,7 @@
 
 pub mod bvh;
 pub mod canonicalize;
+pub mod gzip;
 pub mod mirror;
 pub mod motion;
 pub mod npz;

@@ -20,10 +20,9 @@
 //! `<f8` so a round trip is exact.
 
 use std::fs;
-use std::io::{self, BufWriter, Read, Write};
+use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use flate2::read::MultiGzDecoder;
 use flate2::write::GzEncoder;
 use npyz::npz::NpzWriter;
 use wbwam_motion::npz::{unicode_descr, write_array, NpzError, NpzReader};
@@ -48,8 +47,9 @@ pub enum HumanoidError {
         #[source]
         source: io::Error,
     },
-    /// A `.gz` file is not gzip, or its compressed stream is corrupt.
-    #[error("{}: bad gzip data: {reason}", .path.display())]
+    /// A `.gz` file is not gzip, its compressed stream is corrupt, or it inflates past the cap of
+    /// `wbwam_motion::gzip`.
+    #[error("{}: cannot inflate: {reason}", .path.display())]
     Gzip {
         /// The file.
         path: PathBuf,
@@ -374,12 +374,7 @@ fn read_maybe_gzip(path: &Path) -> Result<Vec<u8>, HumanoidError> {
             reason: "the name ends in .gz but the file does not start with the gzip magic bytes 1f 8b".into(),
         });
     }
-    // CSV text deflates about 3-4x; a good first guess saves most of the regrowth.
-    let mut text = Vec::with_capacity(raw.len() * 4);
-    MultiGzDecoder::new(raw.as_slice())
-        .read_to_end(&mut text)
-        .map_err(|e| HumanoidError::Gzip { path: path.to_path_buf(), reason: e.to_string() })?;
-    Ok(text)
+    wbwam_motion::gzip::gunzip_capped(&raw).map_err(|e| HumanoidError::Gzip { path: path.to_path_buf(), reason: e.to_string() })
 }
 
 /// Writes `motion` as a Unitree CSV at `path` (gzip when the name ends in `.gz`), replacing any file.
