@@ -2,8 +2,9 @@
 //! JSON line each with `--json`).
 //!
 //! ```text
-//! cargo run --release -p wbwam-models --example bench_engine -- [--json] [--threads N] [--reps N] [BENCH...]
+//! cargo run --release -p wbwam-models --features wbwam-engine/avx512 --example bench_engine -- [--json] [--threads N] [--reps N] [BENCH...]
 //! ```
+//! (without `--features wbwam-engine/avx512` the engine runs AVX2 at most; `WBWAM_SIMD` caps our kernels).
 //! BENCH is any of `train-small`, `train-reference`, `infer`, `paper` (default: all four).
 //! `--reps N` replaces the protocol's 20 timed steps / 10 timed samples (for profiling).
 
@@ -25,6 +26,7 @@ fn main() {
         which = ["train-small", "train-reference", "infer", "paper"].map(String::from).to_vec();
     }
     use wbwam_models::bench::{bench_sample, bench_train};
+    println!("# {}, {threads} threads; levels: {}", wbwam_engine::simd::cpu_model(), wbwam_engine::simd::levels());
     for w in which {
         let (line, value) = match w.as_str() {
             "train-small" => bench_train("small", threads, 64, 3, reps.unwrap_or(20)).map(|r| (r.summary(), serde_json::to_string(&r))),
