@@ -252,10 +252,24 @@ fn parse_frame(spec: &str) -> Option<Mat3> {
     (det - 1.0).abs().lt(&1e-9).then_some(m)
 }
 
+/// Stems that a lower-case side letter may prefix, as the CMU ASF/AMC skeleton names its bones
+/// (`lfemur`, `rhumerus`); only these, so that `lowerback` is not a left `owerback`.
+const ASF_SIDED_STEMS: [&str; 12] = ["hipjoint", "femur", "tibia", "foot", "toes", "clavicle", "humerus", "radius", "wrist", "hand", "fingers", "thumb"];
+
+/// `name` without a Mixamo prefix: `mixamorig`, any digits (`mixamorig1`, `mixamorig12`), then
+/// `:` or `_` or nothing.
+fn strip_mixamo(name: &str) -> &str {
+    if !name.get(..9).is_some_and(|h| h.eq_ignore_ascii_case("mixamorig")) {
+        return name;
+    }
+    let rest = name[9..].trim_start_matches(|c: char| c.is_ascii_digit());
+    rest.strip_prefix([':', '_']).unwrap_or(rest)
+}
+
 /// Side of a joint name after its prefix is stripped: `Some(true)` left, `Some(false)` right.
 fn side_and_stem(name: &str) -> (Option<bool>, String) {
-    let mut n = name.to_string();
-    for p in ["mixamorig:", "mixamorig_", "Bip01 ", "Bip001 ", "CC_Base_", "DEF-", "ORG-", "b_", "J_Bip_"] {
+    let mut n = strip_mixamo(name).to_string();
+    for p in ["Bip01 ", "Bip001 ", "CC_Base_", "DEF-", "ORG-", "b_", "J_Bip_"] {
         if let Some(rest) = n.strip_prefix(p) {
             n = rest.to_string();
         }
@@ -286,6 +300,12 @@ fn side_and_stem(name: &str) -> (Option<bool>, String) {
             return (Some(false), lower[..lower.len() - t.len()].to_string());
         }
     }
+    // CMU ASF: a lower-case side letter before a known bone (`lfemur`, `rclavicle`).
+    if let Some(side @ ('l' | 'r')) = lower.chars().next() {
+        if ASF_SIDED_STEMS.contains(&&lower[1..]) {
+            return (Some(side == 'l'), lower[1..].to_string());
+        }
+    }
     // CamelCase single-letter side: `LHand`, `RThigh`, or lowercase `lshldr`.
     let b = n.as_bytes();
     if b.len() > 2 && (b[0] == b'L' || b[0] == b'R' || b[0] == b'l' || b[0] == b'r') && b[1].is_ascii_uppercase() {
@@ -300,18 +320,23 @@ fn side_and_stem(name: &str) -> (Option<bool>, String) {
 pub fn heuristic(bvh: &Bvh) -> Result<RigProfile, RigError> {
     // (canonical suffix, words in priority order)
     let limb: &[(&str, &[&str])] = &[
-        ("hip", &["upleg", "upperleg", "thigh", "hip"]),
-        ("knee", &["leg", "lowerleg", "calf", "shin", "knee"]),
+        ("hip", &["upleg", "upperleg", "thigh", "femur", "hip"]),
+        ("knee", &["leg", "lowerleg", "calf", "shin", "tibia", "knee"]),
         ("ankle", &["foot", "ankle"]),
         ("foot", &["toebase", "toe", "toes", "ball"]),
         ("collar", &["collar", "clavicle", "shoulder"]),
-        ("shoulder", &["arm", "upperarm", "shldr", "shoulder"]),
-        ("elbow", &["forearm", "lowerarm", "elbow"]),
-        ("wrist", &["hand", "wrist"]),
+        ("shoulder", &["arm", "upperarm", "shldr", "humerus", "shoulder"]),
+        ("elbow", &["forearm", "lowerarm", "radius", "elbow"]),
+        // `wrist` first: where a rig has both (CMU ASF: `lradius`, `lwrist`, `lhand`), the wrist
+        // bone is the one that turns at the wrist.
+        ("wrist", &["wrist", "hand"]),
     ];
     let mut joints: [Option<String>; NUM_SKELETON_JOINTS] = Default::default();
     let parsed: Vec<(Option<bool>, String)> = bvh.joints.iter().map(|j| side_and_stem(&j.name)).collect();
-    let stem_clean = |s: &str| s.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>();
+    // Stems compare without separators and without a trailing number (`upperleg01`, `neck_01`,
+    // `toe1-1` are `upperleg`, `neck`, `toe`).
+    let raw_clean = |s: &str| s.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>();
+    let stem_clean = |s: &str| raw_clean(s).trim_end_matches(|c: char| c.is_ascii_digit()).to_string();
     for (suffix, words) in limb {
         for left in [true, false] {
             let canon = format!("{}_{suffix}", if left { "left" } else { "right" });
@@ -330,10 +355,14 @@ pub fn heuristic(bvh: &Bvh) -> Result<RigProfile, RigError> {
     let find = |words: &[&str]| -> Option<usize> {
         words.iter().find_map(|w| parsed.iter().position(|(side, stem)| side.is_none() && stem_clean(stem) == *w))
     };
-    let pelvis = find(&["hips", "pelvis", "hip"]).or(Some(0));
+    // Blender's Rigify metarig numbers its trunk `spine`, `spine.001` .. `spine.006`: the pelvis,
+    // three spine bones, two neck bones and the head.
+    let rigify = |stem: &str| parsed.iter().position(|(side, s)| side.is_none() && raw_clean(s) == stem);
+    let rigify_trunk = rigify("spine001").is_some();
+    let pelvis = find(&["hips", "pelvis", "hip"]).or_else(|| if rigify_trunk { rigify("spine") } else { None }).or_else(|| find(&["root"])).or(Some(0));
     joints[0] = pelvis.map(|p| bvh.joints[p].name.clone());
-    joints[15] = find(&["head"]).map(|h| bvh.joints[h].name.clone());
-    let neck = find(&["neck", "neck1"]);
+    joints[15] = find(&["head"]).or_else(|| rigify("spine006")).map(|h| bvh.joints[h].name.clone());
+    let neck = find(&["neck", "lowerneck"]).or_else(|| rigify("spine004"));
     joints[12] = neck.map(|n| bvh.joints[n].name.clone());
     // Spine: the chain of ancestors of the neck strictly below it and above the pelvis.
     if let (Some(p), Some(n)) = (pelvis, neck) {
@@ -464,6 +493,13 @@ mod tests {
             ("l_shin", Some(true), "shin"),
             ("LThigh", Some(true), "thigh"),
             ("Hips", None, "hips"),
+            ("mixamorig1:LeftArm", Some(true), "arm"),
+            ("mixamorigRightLeg", Some(false), "leg"),
+            ("lfemur", Some(true), "femur"),
+            ("rclavicle", Some(false), "clavicle"),
+            ("lowerback", None, "lowerback"),
+            ("upperleg01.l", Some(true), "upperleg01"),
+            ("thigh_twist_01_r", Some(false), "thightwist01"),
         ] {
             let (s, st) = side_and_stem(name);
             assert_eq!(s, side, "{name}");
