@@ -20,6 +20,8 @@ struct Bone(&'static str, &'static str, [f64; 3]);
 /// (canonical joint -> bone name, `{S}` for the side; `left_*` joints stand for both sides).
 struct Family {
     name: &'static str,
+    /// Spelling of `{P}`, a prefix of every name (Mixamo's `mixamorig1:` and the like).
+    prefix: &'static str,
     /// Spellings of left and right for `{S}`.
     sides: [&'static str; 2],
     /// The root first; the rest in parent order.
@@ -54,54 +56,39 @@ macro_rules! limbs {
 /// neck, head.
 const UP: [f64; 3] = [0.0, 10.0, 0.0];
 
+/// Mixamo's rig, every name behind `prefix`.
+fn mixamo(name: &'static str, prefix: &'static str) -> Family {
+    Family {
+        name,
+        prefix,
+        sides: ["Left", "Right"],
+        trunk: &[
+            Bone("{P}Hips", "", [0.0, 95.0, 0.0]),
+            Bone("{P}Spine", "{P}Hips", UP),
+            Bone("{P}Spine1", "{P}Spine", UP),
+            Bone("{P}Spine2", "{P}Spine1", UP),
+            Bone("{P}Neck", "{P}Spine2", UP),
+            Bone("{P}Head", "{P}Neck", UP),
+        ],
+        limbs: limbs!(
+            "{P}Hips", "{P}Spine2", [], "{P}{S}UpLeg", "{P}{S}Leg", "{P}{S}Foot", "{P}{S}ToeBase", "{P}{S}Shoulder", "{P}{S}Arm", "{P}{S}ForeArm", "{P}{S}Hand",
+            Bone("{P}{S}HandThumb1", "{P}{S}Hand", [3.0, 0.0, 3.0])
+        ),
+        expect: &[
+            ("pelvis", "{P}Hips"), ("spine1", "{P}Spine"), ("spine2", "{P}Spine1"), ("spine3", "{P}Spine2"), ("neck", "{P}Neck"), ("head", "{P}Head"),
+            ("left_hip", "{P}{S}UpLeg"), ("left_knee", "{P}{S}Leg"), ("left_ankle", "{P}{S}Foot"), ("left_foot", "{P}{S}ToeBase"),
+            ("left_collar", "{P}{S}Shoulder"), ("left_shoulder", "{P}{S}Arm"), ("left_elbow", "{P}{S}ForeArm"), ("left_wrist", "{P}{S}Hand"),
+        ],
+    }
+}
+
 fn families() -> Vec<Family> {
     vec![
-        Family {
-            name: "Mixamo (mixamorig12:)",
-            sides: ["Left", "Right"],
-            trunk: &[
-                Bone("mixamorig12:Hips", "", [0.0, 95.0, 0.0]),
-                Bone("mixamorig12:Spine", "mixamorig12:Hips", UP),
-                Bone("mixamorig12:Spine1", "mixamorig12:Spine", UP),
-                Bone("mixamorig12:Spine2", "mixamorig12:Spine1", UP),
-                Bone("mixamorig12:Neck", "mixamorig12:Spine2", UP),
-                Bone("mixamorig12:Head", "mixamorig12:Neck", UP),
-            ],
-            limbs: limbs!(
-                "mixamorig12:Hips", "mixamorig12:Spine2", [], "mixamorig12:{S}UpLeg", "mixamorig12:{S}Leg", "mixamorig12:{S}Foot", "mixamorig12:{S}ToeBase",
-                "mixamorig12:{S}Shoulder", "mixamorig12:{S}Arm", "mixamorig12:{S}ForeArm", "mixamorig12:{S}Hand",
-                Bone("mixamorig12:{S}HandThumb1", "mixamorig12:{S}Hand", [3.0, 0.0, 3.0])
-            ),
-            expect: &[
-                ("pelvis", "mixamorig12:Hips"), ("spine1", "mixamorig12:Spine"), ("spine2", "mixamorig12:Spine1"), ("spine3", "mixamorig12:Spine2"),
-                ("neck", "mixamorig12:Neck"), ("head", "mixamorig12:Head"),
-                ("left_hip", "mixamorig12:{S}UpLeg"), ("left_knee", "mixamorig12:{S}Leg"), ("left_ankle", "mixamorig12:{S}Foot"), ("left_foot", "mixamorig12:{S}ToeBase"),
-                ("left_collar", "mixamorig12:{S}Shoulder"), ("left_shoulder", "mixamorig12:{S}Arm"), ("left_elbow", "mixamorig12:{S}ForeArm"), ("left_wrist", "mixamorig12:{S}Hand"),
-            ],
-        },
-        Family {
-            name: "Mixamo (mixamorig, no separator)",
-            sides: ["Left", "Right"],
-            trunk: &[
-                Bone("mixamorigHips", "", [0.0, 95.0, 0.0]),
-                Bone("mixamorigSpine", "mixamorigHips", UP),
-                Bone("mixamorigSpine1", "mixamorigSpine", UP),
-                Bone("mixamorigSpine2", "mixamorigSpine1", UP),
-                Bone("mixamorigNeck", "mixamorigSpine2", UP),
-                Bone("mixamorigHead", "mixamorigNeck", UP),
-            ],
-            limbs: limbs!(
-                "mixamorigHips", "mixamorigSpine2", [], "mixamorig{S}UpLeg", "mixamorig{S}Leg", "mixamorig{S}Foot", "mixamorig{S}ToeBase",
-                "mixamorig{S}Shoulder", "mixamorig{S}Arm", "mixamorig{S}ForeArm", "mixamorig{S}Hand"
-            ),
-            expect: &[
-                ("pelvis", "mixamorigHips"), ("spine1", "mixamorigSpine"), ("spine2", "mixamorigSpine1"), ("spine3", "mixamorigSpine2"), ("neck", "mixamorigNeck"), ("head", "mixamorigHead"),
-                ("left_hip", "mixamorig{S}UpLeg"), ("left_knee", "mixamorig{S}Leg"), ("left_ankle", "mixamorig{S}Foot"), ("left_foot", "mixamorig{S}ToeBase"),
-                ("left_collar", "mixamorig{S}Shoulder"), ("left_shoulder", "mixamorig{S}Arm"), ("left_elbow", "mixamorig{S}ForeArm"), ("left_wrist", "mixamorig{S}Hand"),
-            ],
-        },
+        mixamo("Mixamo (mixamorig12:)", "mixamorig12:"),
+        mixamo("Mixamo (no separator)", "mixamorig"),
         Family {
             name: "CMU ASF/AMC",
+            prefix: "",
             sides: ["l", "r"],
             trunk: &[
                 Bone("root", "", [0.0, 95.0, 0.0]),
@@ -124,6 +111,7 @@ fn families() -> Vec<Family> {
         },
         Family {
             name: "MakeHuman / MB-Lab",
+            prefix: "",
             sides: ["l", "r"],
             trunk: &[
                 Bone("root", "", [0.0, 95.0, 0.0]),
@@ -153,6 +141,7 @@ fn families() -> Vec<Family> {
         },
         Family {
             name: "Blender Rigify metarig",
+            prefix: "",
             sides: ["L", "R"],
             trunk: &[
                 Bone("spine", "", [0.0, 95.0, 0.0]),
@@ -175,6 +164,7 @@ fn families() -> Vec<Family> {
         },
         Family {
             name: "Unreal mannequin",
+            prefix: "",
             sides: ["l", "r"],
             trunk: &[
                 Bone("root", "", [0.0, 0.0, 0.0]),
@@ -201,6 +191,7 @@ fn families() -> Vec<Family> {
         },
         Family {
             name: "Xsens / Rokoko",
+            prefix: "",
             sides: ["Left", "Right"],
             trunk: &[
                 Bone("Hips", "", [0.0, 95.0, 0.0]),
@@ -226,11 +217,12 @@ fn families() -> Vec<Family> {
 /// The family's rig as BVH text: every joint with three rotation channels (the root also three
 /// positions), two frames: the T-pose and one with every joint turned 10 degrees about Z.
 fn bvh_text(f: &Family) -> String {
-    let mut bones: Vec<(String, String, [f64; 3])> = f.trunk.iter().map(|b| (b.0.to_string(), b.1.to_string(), b.2)).collect();
+    let named = |n: &str| n.replace("{P}", f.prefix);
+    let mut bones: Vec<(String, String, [f64; 3])> = f.trunk.iter().map(|b| (named(b.0), named(b.1), b.2)).collect();
     for (side, sx) in [(f.sides[0], 1.0), (f.sides[1], -1.0)] {
         for b in f.limbs {
-            let name = b.0.replace("{S}", side);
-            let parent = b.1.replace("{S}", side);
+            let name = named(b.0).replace("{S}", side);
+            let parent = named(b.1).replace("{S}", side);
             if !bones.iter().any(|(n, ..)| *n == name) {
                 bones.push((name, parent, [sx * b.2[0], b.2[1], b.2[2]]));
             }
@@ -281,7 +273,7 @@ fn mapped(f: &Family, profile: &RigProfile) -> usize {
                 continue;
             }
             let canon = canon.replacen("left", side_word, 1);
-            let want = bone.replace("{S}", side);
+            let want = bone.replace("{P}", f.prefix).replace("{S}", side);
             let ci = JOINT_NAMES.iter().position(|n| *n == canon).unwrap_or_else(|| panic!("no canonical joint {canon}"));
             let got = profile.joints[ci].clone().unwrap_or_default();
             if got == want {
