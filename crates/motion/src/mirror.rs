@@ -133,7 +133,7 @@ mod tests {
         let mut m = CanonicalMotion::with_capacity(30.0, frames);
         for t in 0..frames {
             for k in 0..POSE_DIM {
-                m.poses.push((0.9 * ((t * 7 + k * 13) as f32 * 0.11).sin()) as f32);
+                m.poses.push(0.9 * ((t * 7 + k * 13) as f32 * 0.11).sin());
             }
             let s = t as f32 * 0.05;
             m.root_orient.extend([0.3 * s.sin(), 1.2 * s, 0.2 * s.cos()]);
