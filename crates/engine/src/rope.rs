@@ -5,31 +5,37 @@
 
 use rayon::prelude::*;
 
-/// cos/sin tables `(positions, hd/2)`, computed in f64 as the reference does.
+/// cos/sin tables `(tokens, hd/2)`, one row per token of a sample, computed in f64 as the
+/// reference does. Row `r` of a `(batch * tokens, ..)` buffer is token `r % tokens`.
 #[derive(Clone, Debug)]
 pub struct Rope {
     /// Head width.
     pub head_dim: usize,
-    /// Number of positions.
-    pub positions: usize,
+    /// Tokens per sample.
+    pub tokens: usize,
     cos: Vec<f32>,
     sin: Vec<f32>,
 }
 
 impl Rope {
-    /// Tables for positions `0..positions`.
-    pub fn new(positions: usize, head_dim: usize, theta: f64) -> Rope {
+    /// Tables for tokens `0..tokens` at positions `0..tokens`.
+    pub fn new(tokens: usize, head_dim: usize, theta: f64) -> Rope {
+        Rope::at_positions(0..tokens, head_dim, theta)
+    }
+
+    /// Tables for one token at each of `positions` (in token order): a stream whose tokens share
+    /// another stream's time axis, e.g. starting at an offset.
+    pub fn at_positions(positions: impl IntoIterator<Item = usize>, head_dim: usize, theta: f64) -> Rope {
         let half = head_dim / 2;
-        let mut cos = Vec::with_capacity(positions * half);
-        let mut sin = Vec::with_capacity(positions * half);
-        for p in 0..positions {
+        let (mut cos, mut sin) = (Vec::new(), Vec::new());
+        for p in positions {
             for j in 0..half {
                 let ang = p as f64 * theta.powf(-(2.0 * j as f64) / head_dim as f64);
                 cos.push(ang.cos() as f32);
                 sin.push(ang.sin() as f32);
             }
         }
-        Rope { head_dim, positions, cos, sin }
+        Rope { head_dim, tokens: cos.len() / half, cos, sin }
     }
 
     /// Rotates `x (batch * positions, heads * hd)` in place; `inverse` rotates by minus the angle
@@ -49,7 +55,7 @@ impl Rope {
 crate::simd::multiversion! {
     /// Rotates whole rows `x (rows, heads * hd)` whose first row is row `first` of the batch.
     fn rotate_rows(rope: &Rope, x: &mut [f32], first: usize, heads: usize, inverse: bool) {
-        let (hd, half, t) = (rope.head_dim, rope.head_dim / 2, rope.positions);
+        let (hd, half, t) = (rope.head_dim, rope.head_dim / 2, rope.tokens);
         let sign = if inverse { -1.0f32 } else { 1.0 };
         for (r, xr) in x.chunks_exact_mut(heads * hd).enumerate() {
             let pos = (first + r) % t;
@@ -90,5 +96,16 @@ mod tests {
         for (a, b) in x.iter().zip(&x0) {
             assert!((a - b).abs() < 1e-5);
         }
+    }
+
+    #[test]
+    fn an_offset_stream_rotates_like_the_same_positions_of_a_longer_one() {
+        let (full, tail) = (Rope::new(6, 8, 10000.0), Rope::at_positions(2..6, 8, 10000.0));
+        let x0: Vec<f32> = (0..6 * 8).map(|i| ((i * 5 % 11) as f32 - 5.0) * 0.2).collect();
+        let (mut a, mut b) = (x0.clone(), x0[2 * 8..].to_vec());
+        full.apply(&mut a, 1, false);
+        tail.apply(&mut b, 1, false);
+        assert_eq!(tail.tokens, 4);
+        assert_eq!(&a[2 * 8..], &b[..]);
     }
 }

@@ -12,7 +12,7 @@
 //! tokens of one sample that share a timestep), one [`Modulation`] row per segment.
 
 use wbwam_engine::act::{gelu_tanh_backward, gelu_tanh_forward};
-use wbwam_engine::attention::{attention_backward, attention_forward, AttentionShape};
+use wbwam_engine::attention::{attention_backward, attention_forward, AttentionShape, KeyMask};
 use wbwam_engine::linear::Linear;
 use wbwam_engine::norm::{
     gated_residual_backward, gated_residual_forward, layer_norm_affine_backward, layer_norm_affine_forward,
@@ -175,24 +175,23 @@ pub struct AttentionInputs<'a> {
 pub struct AttentionActs {
     q_lin: Vec<f32>,
     q_rinv: Vec<f32>,
-    q: Vec<f32>,
-    /// Probabilities `(batch, heads, tq, tk)`.
+    /// Normalized (and rotated, for self-attention) queries `(batch * tq, inner)`.
+    pub(crate) q: Vec<f32>,
+    /// Probabilities `(batch, heads, tq, tk)`; empty when a joint attention keeps them.
     p: Vec<f32>,
-    o: Vec<f32>,
+    /// The attention's inner output `(batch * tq, inner)`, before the O projection.
+    pub(crate) o: Vec<f32>,
     /// Output `(batch * tq, D)`.
     pub out: Vec<f32>,
 }
 
 impl AttentionActs {
-    fn new(batch: usize, tq: usize, tk: usize, d: &BlockDims) -> AttentionActs {
-        let (n, inner) = (batch * tq, d.inner());
-        AttentionActs {
-            q_lin: vec![0.0; n * inner],
-            q_rinv: vec![0.0; n],
-            q: vec![0.0; n * inner],
-            p: vec![0.0; batch * d.heads * tq * tk],
-            o: vec![0.0; n * inner],
-            out: vec![0.0; n * d.dim],
+    fn ensure(&mut self, n: usize, d: &BlockDims) {
+        let inner = d.inner();
+        for (buf, len) in [(&mut self.q_lin, n * inner), (&mut self.q_rinv, n), (&mut self.q, n * inner), (&mut self.o, n * inner), (&mut self.out, n * d.dim)] {
+            if buf.len() != len {
+                buf.resize(len, 0.0);
+            }
         }
     }
 }
@@ -226,33 +225,54 @@ impl Attention {
         self.v.forward(p, ctx, rows, &mut kv.v);
     }
 
-    /// Attention of the queries of `inputs.x` over its precomputed keys and values.
-    pub fn forward(&self, p: ParamValues<'_>, inputs: &AttentionInputs<'_>, a: &mut AttentionActs) {
-        let AttentionInputs { x, batch, tq, kv, tk, mask, rope, .. } = *inputs;
-        let (n, inner) = (batch * tq, self.dims.inner());
-        if a.out.len() != n * self.dims.dim || a.p.len() != batch * self.dims.heads * tq * tk {
-            *a = AttentionActs::new(batch, tq, tk, &self.dims);
-        }
-        self.q.forward(p, x, n, &mut a.q_lin);
-        rms_norm_forward(&a.q_lin, n, inner, self.dims.eps, p.get(self.norm_q), &mut a.q_rinv, &mut a.q);
+    /// Queries of `x (rows, D)` into `a.q`, rotated by `rope` when given.
+    pub(crate) fn queries(&self, p: ParamValues<'_>, x: &[f32], rows: usize, rope: Option<&Rope>, a: &mut AttentionActs) {
+        a.ensure(rows, &self.dims);
+        self.q.forward(p, x, rows, &mut a.q_lin);
+        rms_norm_forward(&a.q_lin, rows, self.dims.inner(), self.dims.eps, p.get(self.norm_q), &mut a.q_rinv, &mut a.q);
         if let Some(r) = rope {
             r.apply(&mut a.q, self.dims.heads, false);
         }
-        let shape = AttentionShape { batch, tq, tk, heads: self.dims.heads, head_dim: self.dims.head_dim };
-        attention_forward(shape, &a.q, &kv.k, &kv.v, mask, &mut a.p, &mut a.o);
-        self.o.forward(p, &a.o, n, &mut a.out);
+    }
+
+    /// Attention of the queries of `inputs.x` over its precomputed keys and values.
+    pub fn forward(&self, p: ParamValues<'_>, inputs: &AttentionInputs<'_>, a: &mut AttentionActs) {
+        let AttentionInputs { x, batch, tq, kv, tk, mask, rope, .. } = *inputs;
+        self.queries(p, x, batch * tq, rope, a);
+        let shape = self.shape(batch, tq, tk);
+        a.p.resize(batch * self.dims.heads * tq * tk, 0.0);
+        attention_forward(shape, &a.q, &kv.k, &kv.v, mask.map_or(KeyMask::All, KeyMask::PerSample), &mut a.p, &mut a.o);
+        self.o.forward(p, &a.o, batch * tq, &mut a.out);
+    }
+
+    fn shape(&self, batch: usize, tq: usize, tk: usize) -> AttentionShape {
+        AttentionShape { batch, tq, tk, heads: self.dims.heads, head_dim: self.dims.head_dim }
     }
 
     /// Backward: writes `dx = d(x)` and adds `dctx += d(ctx)`; for self-attention (the context
     /// is `x`) the caller passes `None` and both parts land in `dx`.
     #[allow(clippy::too_many_arguments)]
     pub fn backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, inputs: &AttentionInputs<'_>, a: &AttentionActs, d_out: &[f32], dx: &mut [f32], dctx: Option<&mut [f32]>, scratch: &mut AttentionScratch) {
+        let AttentionInputs { batch, tq, kv, tk, .. } = *inputs;
+        self.backward_output(p, g, a, batch * tq, batch * tk, d_out, scratch);
+        attention_backward(self.shape(batch, tq, tk), &a.q, &kv.k, &kv.v, &a.p, &scratch.d_o, &mut scratch.dq, &mut scratch.dk, &mut scratch.dv);
+        self.backward_inputs(p, g, inputs, a, dx, dctx, scratch);
+    }
+
+    /// The O projection's backward: `scratch.d_o = d(inner output)` of `n` query rows (`m` key
+    /// rows sizes the rest of the scratch).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn backward_output(&self, p: ParamValues<'_>, g: &mut Grads<'_>, a: &AttentionActs, n: usize, m: usize, d_out: &[f32], scratch: &mut AttentionScratch) {
+        scratch.ensure(n, m, self.dims.inner());
+        self.o.backward(p, g, &a.o, n, d_out, Some(&mut scratch.d_o), false);
+    }
+
+    /// From `scratch.dq, dk, dv` (gradients of the rotated, normalized q, k and of v) back to
+    /// the inputs, as [`Self::backward`] writes them.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn backward_inputs(&self, p: ParamValues<'_>, g: &mut Grads<'_>, inputs: &AttentionInputs<'_>, a: &AttentionActs, dx: &mut [f32], dctx: Option<&mut [f32]>, scratch: &mut AttentionScratch) {
         let AttentionInputs { x, ctx, batch, tq, kv, tk, rope, .. } = *inputs;
         let (n, m, inner) = (batch * tq, batch * tk, self.dims.inner());
-        scratch.ensure(n, m, inner);
-        self.o.backward(p, g, &a.o, n, d_out, Some(&mut scratch.d_o), false);
-        let shape = AttentionShape { batch, tq, tk, heads: self.dims.heads, head_dim: self.dims.head_dim };
-        attention_backward(shape, &a.q, &kv.k, &kv.v, &a.p, &scratch.d_o, &mut scratch.dq, &mut scratch.dk, &mut scratch.dv);
         if let Some(r) = rope {
             r.apply(&mut scratch.dq, self.dims.heads, true);
             r.apply(&mut scratch.dk, self.dims.heads, true);
@@ -276,10 +296,10 @@ impl Attention {
 /// Gradient buffers reused by every attention backward.
 #[derive(Clone, Debug, Default)]
 pub struct AttentionScratch {
-    d_o: Vec<f32>,
-    dq: Vec<f32>,
-    dk: Vec<f32>,
-    dv: Vec<f32>,
+    pub(crate) d_o: Vec<f32>,
+    pub(crate) dq: Vec<f32>,
+    pub(crate) dk: Vec<f32>,
+    pub(crate) dv: Vec<f32>,
     dq_lin: Vec<f32>,
     dk_lin: Vec<f32>,
 }
@@ -352,8 +372,8 @@ pub struct BlockActs {
     ln1_xhat: Vec<f32>,
     ln1_rstd: Vec<f32>,
     h1: Vec<f32>,
-    self_kv: KeyValues,
-    self_attn: AttentionActs,
+    pub(crate) self_kv: KeyValues,
+    pub(crate) self_attn: AttentionActs,
     x1: Vec<f32>,
     ln2_xhat: Vec<f32>,
     ln2_rstd: Vec<f32>,
@@ -404,7 +424,7 @@ impl BlockActs {
 /// Gradient buffers reused by every block backward.
 #[derive(Clone, Debug, Default)]
 pub struct BlockScratch {
-    attn: AttentionScratch,
+    pub(crate) attn: AttentionScratch,
     d_branch: Vec<f32>,
     d_h: Vec<f32>,
     d_ffn: Vec<f32>,
@@ -431,15 +451,33 @@ impl DitBlock {
     }
 
     /// Forward of `x_in (batch * tokens, D)` into `a.x_out`; `a.modulation` and `a.cross_kv`
-    /// must be set.
+    /// must be set. The self-attention sees this block's own tokens, all of them.
     pub fn forward(&self, p: ParamValues<'_>, c: &BlockContext<'_>, x_in: &[f32], a: &mut BlockActs) {
+        self.self_attention_inputs(p, c, x_in, a);
+        let shape = self.self_attn.shape(c.batch, c.tokens, c.tokens);
+        a.self_attn.p.resize(c.batch * self.dims.heads * c.tokens * c.tokens, 0.0);
+        attention_forward(shape, &a.self_attn.q, &a.self_kv.k, &a.self_kv.v, KeyMask::All, &mut a.self_attn.p, &mut a.self_attn.o);
+        self.finish(p, c, x_in, a);
+    }
+
+    /// The first part of [`Self::forward`]: `h1 = LN(x_in) * (1 + scale) + shift`, then the
+    /// self-attention's queries (`a.self_attn.q`), keys and values (`a.self_kv`) of `h1`.
+    pub(crate) fn self_attention_inputs(&self, p: ParamValues<'_>, c: &BlockContext<'_>, x_in: &[f32], a: &mut BlockActs) {
         let d = self.dims;
         let n = c.batch * c.tokens;
         a.ensure(n, &d);
         let m = &a.modulation;
         layer_norm_modulated_forward(x_in, d.dim, d.eps, c.segments, &m.msa.shift, &m.msa.scale, &mut a.ln1_xhat, &mut a.ln1_rstd, &mut a.h1);
         self.self_attn.key_values(p, &a.h1, n, Some(c.rope), &mut a.self_kv);
-        self.self_attn.forward(p, &c.self_inputs(&a.h1, &a.self_kv), &mut a.self_attn);
+        self.self_attn.queries(p, &a.h1, n, Some(c.rope), &mut a.self_attn);
+    }
+
+    /// The rest of [`Self::forward`] once the self-attention's inner output `a.self_attn.o` is
+    /// there: the O projection and gate, cross-attention, the FFN.
+    pub(crate) fn finish(&self, p: ParamValues<'_>, c: &BlockContext<'_>, x_in: &[f32], a: &mut BlockActs) {
+        let d = self.dims;
+        let n = c.batch * c.tokens;
+        self.self_attn.o.forward(p, &a.self_attn.o, n, &mut a.self_attn.out);
         gated_residual_forward(x_in, &a.self_attn.out, d.dim, c.segments, &a.modulation.msa.gate, &mut a.x1);
 
         layer_norm_affine_forward(&a.x1, n, d.dim, d.eps, p.get(self.norm2_weight), p.get(self.norm2_bias), &mut a.ln2_xhat, &mut a.ln2_rstd, &mut a.h2);
@@ -458,6 +496,17 @@ impl DitBlock {
     /// `s.d_modulation` receives d(modulation) (the caller folds it into the table and e0).
     #[allow(clippy::too_many_arguments)]
     pub fn backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, c: &BlockContext<'_>, a: &BlockActs, dx: &mut [f32], dctx: &mut [f32], s: &mut BlockScratch) {
+        self.backward_finish(p, g, c, a, dx, dctx, s);
+        let shape = self.self_attn.shape(c.batch, c.tokens, c.tokens);
+        let t = &mut s.attn;
+        attention_backward(shape, &a.self_attn.q, &a.self_kv.k, &a.self_kv.v, &a.self_attn.p, &t.d_o, &mut t.dq, &mut t.dk, &mut t.dv);
+        self.backward_self_attention_inputs(p, g, c, a, dx, s);
+    }
+
+    /// The backward of [`Self::finish`]: `dx` holds d(x_out) on entry and the residual part of
+    /// d(x_in) on return; `s.attn.d_o` receives d(self-attention inner output).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn backward_finish(&self, p: ParamValues<'_>, g: &mut Grads<'_>, c: &BlockContext<'_>, a: &BlockActs, dx: &mut [f32], dctx: &mut [f32], s: &mut BlockScratch) {
         let d = self.dims;
         let n = c.batch * c.tokens;
         for buf in [&mut s.d_branch, &mut s.d_h] {
@@ -482,9 +531,16 @@ impl DitBlock {
         let (dw, db) = g.pair(self.norm2_weight, self.norm2_bias);
         layer_norm_affine_backward(&s.d_h, &a.ln2_xhat, &a.ln2_rstd, n, d.dim, p.get(self.norm2_weight), dx, dw, db);
 
-        // x1 = x_in + gate_msa * self(h1); dx now holds d(x1)
+        // x1 = x_in + gate_msa * O(attention); dx now holds d(x1)
         gated_residual_backward(dx, &a.self_attn.out, d.dim, c.segments, &m.msa.gate, &mut s.d_branch, &mut dm.msa.gate);
-        self.self_attn.backward(p, g, &c.self_inputs(&a.h1, &a.self_kv), &a.self_attn, &s.d_branch, &mut s.d_h, None, &mut s.attn);
-        layer_norm_modulated_backward(&s.d_h, &a.ln1_xhat, &a.ln1_rstd, d.dim, c.segments, &m.msa.scale, dx, &mut dm.msa.shift, &mut dm.msa.scale);
+        self.self_attn.backward_output(p, g, &a.self_attn, n, n, &s.d_branch, &mut s.attn);
+    }
+
+    /// From `s.attn.dq, dk, dv` (the self-attention's gradients) back to `x_in`: `dx += ...`.
+    pub(crate) fn backward_self_attention_inputs(&self, p: ParamValues<'_>, g: &mut Grads<'_>, c: &BlockContext<'_>, a: &BlockActs, dx: &mut [f32], s: &mut BlockScratch) {
+        let d = self.dims;
+        self.self_attn.backward_inputs(p, g, &c.self_inputs(&a.h1, &a.self_kv), &a.self_attn, &mut s.d_h, None, &mut s.attn);
+        let dm = &mut s.d_modulation;
+        layer_norm_modulated_backward(&s.d_h, &a.ln1_xhat, &a.ln1_rstd, d.dim, c.segments, &a.modulation.msa.scale, dx, &mut dm.msa.shift, &mut dm.msa.scale);
     }
 }
