@@ -13,6 +13,7 @@ pub mod bench;
 pub mod dit;
 pub mod flow;
 pub mod init;
+pub mod mot;
 pub mod motion_expert;
 
 /// Errors of the models crate.
