@@ -1,9 +1,24 @@
-//! 1-D rotary position embedding, rotate-half layout (as the reference and Wan2.2 use).
+//! Rotary position embedding, per token of a sample, in two layouts.
 //!
-//! For a head vector `x` of size `hd`: `x1 = x[..hd/2]`, `x2 = x[hd/2..]`, `freq_j = theta^(-2j/hd)`,
-//! angle `= pos * freq_j`, `out = [x1 cos - x2 sin, x2 cos + x1 sin]`.
+//! - 1-D, rotate-half (the Motion Expert reference): for a head vector `x` of size `hd`,
+//!   `x1 = x[..hd/2]`, `x2 = x[hd/2..]`, `freq_j = theta^(-2j/hd)`, angle `= pos * freq_j`,
+//!   `out = [x1 cos - x2 sin, x2 cos + x1 sin]`.
+//! - 3-D, interleaved (Wan2.2's video tokens): pair `j` is `(x[2j], x[2j+1])`, rotated as a complex
+//!   number; of the `c = hd/2` pairs the first `c - 2(c/3)` turn with the frame index, the next
+//!   `c/3` with the row, the last `c/3` with the column, each axis with its own frequencies
+//!   `theta^(-k/c_axis)`. (Wan rotates in f64 and rounds; the tables here are f64 angles rounded
+//!   to f32 cos/sin, within 1e-7 of it.)
 
 use rayon::prelude::*;
+
+/// How a head's channels pair up for the rotation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RopeLayout {
+    /// Pair `j` is `(x[j], x[j + hd/2])`.
+    RotateHalf,
+    /// Pair `j` is `(x[2j], x[2j + 1])`.
+    Interleaved,
+}
 
 /// cos/sin tables `(tokens, hd/2)`, one row per token of a sample, computed in f64 as the
 /// reference does. Row `r` of a `(batch * tokens, ..)` buffer is token `r % tokens`.
@@ -11,6 +26,8 @@ use rayon::prelude::*;
 pub struct Rope {
     /// Head width.
     pub head_dim: usize,
+    /// Channel pairing.
+    pub layout: RopeLayout,
     /// Tokens per sample.
     pub tokens: usize,
     cos: Vec<f32>,
@@ -35,7 +52,30 @@ impl Rope {
                 sin.push(ang.sin() as f32);
             }
         }
-        Rope { head_dim, tokens: cos.len() / half, cos, sin }
+        Rope { head_dim, layout: RopeLayout::RotateHalf, tokens: cos.len() / half, cos, sin }
+    }
+
+    /// Wan2.2's 3-D tables for a `frames x height x width` grid of tokens (width fastest), the
+    /// frame index running over `frames` (a stream that starts after the first frame starts
+    /// there).
+    pub fn grid_3d(frames: std::ops::Range<usize>, height: usize, width: usize, head_dim: usize, theta: f64) -> Rope {
+        let c = head_dim / 2;
+        let (ch, cw) = (c / 3, c / 3);
+        let ct = c - ch - cw;
+        let inv = |k: usize, n: usize| theta.powf(-(k as f64) / n as f64);
+        let (mut cos, mut sin) = (Vec::new(), Vec::new());
+        for f in frames {
+            for h in 0..height {
+                for w in 0..width {
+                    let angles = (0..ct).map(|k| f as f64 * inv(k, ct)).chain((0..ch).map(|k| h as f64 * inv(k, ch))).chain((0..cw).map(|k| w as f64 * inv(k, cw)));
+                    for a in angles {
+                        cos.push(a.cos() as f32);
+                        sin.push(a.sin() as f32);
+                    }
+                }
+            }
+        }
+        Rope { head_dim, layout: RopeLayout::Interleaved, tokens: cos.len() / c, cos, sin }
     }
 
     /// Rotates `x (batch * positions, heads * hd)` in place; `inverse` rotates by minus the angle
@@ -61,12 +101,24 @@ crate::simd::multiversion! {
             let pos = (first + r) % t;
             let (c, s) = (&rope.cos[pos * half..(pos + 1) * half], &rope.sin[pos * half..(pos + 1) * half]);
             for h in xr.chunks_exact_mut(hd) {
-                let (x1, x2) = h.split_at_mut(half);
-                for j in 0..half {
-                    let (a, b) = (x1[j], x2[j]);
-                    let sn = sign * s[j];
-                    x1[j] = a * c[j] - b * sn;
-                    x2[j] = b * c[j] + a * sn;
+                match rope.layout {
+                    RopeLayout::RotateHalf => {
+                        let (x1, x2) = h.split_at_mut(half);
+                        for j in 0..half {
+                            let (a, b) = (x1[j], x2[j]);
+                            let sn = sign * s[j];
+                            x1[j] = a * c[j] - b * sn;
+                            x2[j] = b * c[j] + a * sn;
+                        }
+                    }
+                    RopeLayout::Interleaved => {
+                        for (j, pair) in h.chunks_exact_mut(2).enumerate() {
+                            let (a, b) = (pair[0], pair[1]);
+                            let sn = sign * s[j];
+                            pair[0] = a * c[j] - b * sn;
+                            pair[1] = a * sn + b * c[j];
+                        }
+                    }
                 }
             }
         }
@@ -96,6 +148,26 @@ mod tests {
         for (a, b) in x.iter().zip(&x0) {
             assert!((a - b).abs() < 1e-5);
         }
+    }
+
+    /// Wan2.2-5B's head (128): 22 pairs on the frame, 21 on the row, 21 on the column; a token's
+    /// pairs turn only with their own axis, and the frame range shifts the frame index.
+    #[test]
+    fn grid_3d_splits_the_pairs_between_frame_row_and_column() {
+        let rope = Rope::grid_3d(1..3, 2, 3, 128, 10000.0);
+        assert_eq!(rope.tokens, 2 * 2 * 3);
+        let angle = |tok: usize, j: usize| rope.sin[tok * 64 + j].atan2(rope.cos[tok * 64 + j]);
+        // Token 0 is (f 1, h 0, w 0): pair 0 turns by 1 rad, the row and column pairs not at all.
+        assert!((angle(0, 0) - 1.0).abs() < 1e-6);
+        assert!((22..64).all(|j| angle(0, j) == 0.0));
+        // Token 4 is (f 1, h 1, w 1): pair 22 (the row's first) and pair 43 (the column's) by 1 rad.
+        assert!((angle(4, 22) - 1.0).abs() < 1e-6 && (angle(4, 43) - 1.0).abs() < 1e-6);
+        assert!((angle(4, 21) - 10000f32.powf(-21.0 / 22.0)).abs() < 1e-6);
+        // Interleaved: pair j is channels 2j, 2j+1.
+        let mut x = vec![0.0f32; 12 * 128];
+        x[0] = 1.0;
+        rope.apply(&mut x, 1, false);
+        assert!((x[0] - 1f32.cos()).abs() < 1e-6 && (x[1] - 1f32.sin()).abs() < 1e-6);
     }
 
     #[test]

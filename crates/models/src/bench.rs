@@ -193,7 +193,7 @@ pub fn bench_train(name: &str, threads: usize, batch: usize, warmup: usize, step
             }
             model.encode_text(store.values(), &TextInputs { tokens: &text, mask: &mask, len: TEXT_LEN }, batch, &mut acts);
             model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: &x_sigma, sigma: &sigma }, &mut acts);
-            let loss = flow::mse_with_grad(&acts.velocity, &target, &mut d_vel);
+            let loss = flow::mse_with_grad(acts.velocity(), &target, &mut d_vel);
             let t1 = std::time::Instant::now();
             let (p, mut g) = store.split();
             model.backward(p, &mut g, &acts, &d_vel, &mut scratch);
@@ -250,7 +250,7 @@ pub fn bench_sample(name: &str, threads: usize, batch: usize, euler_steps: usize
             flow::sample_euler(&mut x, euler_steps, |x_sigma, sigma_i, v| {
                 sigma.fill(sigma_i);
                 model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: x_sigma, sigma: &sigma }, &mut acts);
-                v.copy_from_slice(&acts.velocity);
+                v.copy_from_slice(acts.velocity());
             });
             if it >= warmup {
                 times.push(ms_since(t0));

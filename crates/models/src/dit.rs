@@ -314,6 +314,43 @@ impl AttentionScratch {
     }
 }
 
+/// How a checkpoint format names two of a block's tensors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BlockNames {
+    /// The affine LayerNorm before cross-attention: `norm2` (Motion Expert reference), `norm3` (Wan2.2).
+    pub cross_norm: &'static str,
+    /// The modulation table is `(1, 6, D)` (Wan2.2) rather than `(6, D)`.
+    pub batched_modulation: bool,
+}
+
+impl BlockNames {
+    /// The Motion Expert reference's names.
+    pub const REFERENCE: BlockNames = BlockNames { cross_norm: "norm2", batched_modulation: false };
+    /// Wan2.2's names.
+    pub const WAN: BlockNames = BlockNames { cross_norm: "norm3", batched_modulation: true };
+}
+
+/// Runs `blocks` in order over `x0 (batch * tokens, D)`: block `i` reads block `i - 1`'s output,
+/// its modulation is its table plus `e0 (segments, 6, D)`. `acts[i].cross_kv` must be set.
+pub fn forward_blocks(blocks: &[DitBlock], p: ParamValues<'_>, c: &BlockContext<'_>, x0: &[f32], e0: &[f32], acts: &mut [BlockActs]) {
+    for (i, blk) in blocks.iter().enumerate() {
+        let (prev, rest) = acts.split_at_mut(i);
+        let x_in = prev.last().map_or(x0, |b| &b.x_out);
+        rest[0].modulation.from_table(p.get(blk.modulation), e0, blk.dims.dim);
+        blk.forward(p, c, x_in, &mut rest[0]);
+    }
+}
+
+/// The backward of [`forward_blocks`]: `dx` holds d(last output) on entry and d(x0) on return;
+/// `dctx += d(ctx)`, `d_e0 += d(e0)`.
+#[allow(clippy::too_many_arguments)]
+pub fn backward_blocks(blocks: &[DitBlock], p: ParamValues<'_>, g: &mut Grads<'_>, c: &BlockContext<'_>, acts: &[BlockActs], dx: &mut [f32], dctx: &mut [f32], d_e0: &mut [f32], s: &mut BlockScratch) {
+    for (blk, a) in blocks.iter().zip(acts).rev() {
+        blk.backward(p, g, c, a, dx, dctx, s);
+        s.d_modulation.to_table_grad(g.get(blk.modulation), d_e0, blk.dims.dim);
+    }
+}
+
 /// One DiT block's parameters.
 #[derive(Clone, Debug)]
 pub struct DitBlock {
@@ -433,15 +470,16 @@ pub struct BlockScratch {
 }
 
 impl DitBlock {
-    /// Registers `{name}.self_attn`, `{name}.norm2`, `{name}.cross_attn`, `{name}.ffn.0/2`, `{name}.modulation`.
-    pub fn new(store: &mut ParamStore, name: &str, dims: BlockDims) -> DitBlock {
+    /// Registers `{name}.self_attn`, `{name}.{cross_norm}`, `{name}.cross_attn`, `{name}.ffn.0/2`,
+    /// `{name}.modulation`, under `names`' conventions.
+    pub fn new(store: &mut ParamStore, name: &str, dims: BlockDims, names: BlockNames) -> DitBlock {
         let self_attn = Attention::new(store, &format!("{name}.self_attn"), dims);
-        let norm2_weight = store.add(&format!("{name}.norm2.weight"), &[dims.dim]);
-        let norm2_bias = store.add(&format!("{name}.norm2.bias"), &[dims.dim]);
+        let norm2_weight = store.add(&format!("{name}.{}.weight", names.cross_norm), &[dims.dim]);
+        let norm2_bias = store.add(&format!("{name}.{}.bias", names.cross_norm), &[dims.dim]);
         let cross_attn = Attention::new(store, &format!("{name}.cross_attn"), dims);
         let ffn_up = Linear::new(store, &format!("{name}.ffn.0"), dims.dim, dims.ffn_dim);
         let ffn_down = Linear::new(store, &format!("{name}.ffn.2"), dims.ffn_dim, dims.dim);
-        let modulation = store.add(&format!("{name}.modulation"), &[6, dims.dim]);
+        let modulation = if names.batched_modulation { store.add(&format!("{name}.modulation"), &[1, 6, dims.dim]) } else { store.add(&format!("{name}.modulation"), &[6, dims.dim]) };
         DitBlock { self_attn, norm2_weight, norm2_bias, cross_attn, ffn_up, ffn_down, modulation, dims }
     }
 

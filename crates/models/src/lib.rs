@@ -10,6 +10,7 @@
 
 pub mod adapter;
 pub mod bench;
+pub mod conditioning;
 pub mod dit;
 pub mod flow;
 pub mod init;

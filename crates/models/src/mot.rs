@@ -175,7 +175,7 @@ mod tests {
     use wbwam_engine::rope::Rope;
 
     use super::*;
-    use crate::dit::{BlockDims, BlockModulation};
+    use crate::dit::{BlockDims, BlockModulation, BlockNames};
     use crate::init::InitRng;
 
     const BATCH: usize = 2;
@@ -282,7 +282,7 @@ mod tests {
     #[test]
     fn one_shared_expert_unmasked_is_the_block_over_the_concatenation() {
         let mut store = ParamStore::new();
-        let blk = DitBlock::new(&mut store, "blk", dims(16));
+        let blk = DitBlock::new(&mut store, "blk", dims(16), BlockNames::REFERENCE);
         randomize(&mut store, 1);
         let (t1, t2) = (3, 4);
         let mut streams = [Stream::new(16, t1, 0, 2), Stream::new(16, t2, t1, 3)];
@@ -350,8 +350,8 @@ mod tests {
     /// itself, stream 1 sees 0 and 1, stream 2 sees 0 and 2.
     fn three_streams() -> (ParamStore, DitBlock, DitBlock, [Stream; 3], Vec<bool>) {
         let mut store = ParamStore::new();
-        let a = DitBlock::new(&mut store, "video", dims(16));
-        let b = DitBlock::new(&mut store, "motion", dims(12));
+        let a = DitBlock::new(&mut store, "video", dims(16), BlockNames::REFERENCE);
+        let b = DitBlock::new(&mut store, "motion", dims(12), BlockNames::REFERENCE);
         randomize(&mut store, 7);
         let mut streams = [Stream::new(16, 2, 0, 8), Stream::new(16, 3, 1, 9), Stream::new(12, 3, 0, 10)];
         streams[1].ctx = streams[0].ctx.clone();
@@ -418,8 +418,8 @@ mod tests {
     #[should_panic(expected = "one head geometry")]
     fn unequal_head_geometry_is_refused() {
         let mut store = ParamStore::new();
-        let a = DitBlock::new(&mut store, "a", dims(16));
-        let b = DitBlock::new(&mut store, "b", BlockDims { heads: 4, head_dim: 4, ..dims(16) });
+        let a = DitBlock::new(&mut store, "a", dims(16), BlockNames::REFERENCE);
+        let b = DitBlock::new(&mut store, "b", BlockDims { heads: 4, head_dim: 4, ..dims(16) }, BlockNames::REFERENCE);
         randomize(&mut store, 1);
         let streams = [Stream::new(16, 2, 0, 1), Stream::new(16, 2, 0, 2)];
         forward(&store, &[&a, &b], &streams, &[true; 16]);

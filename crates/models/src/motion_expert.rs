@@ -16,13 +16,12 @@
 //! The output is the flow velocity `eps - x` of the 32 future frames (see `flow` for time).
 
 use serde::{Deserialize, Serialize};
-use wbwam_engine::act::{gelu_erf_backward, gelu_erf_forward, silu_backward, silu_forward};
-use wbwam_engine::linear::Linear;
-use wbwam_engine::norm::{layer_norm_modulated_backward, layer_norm_modulated_forward, Segments};
+use wbwam_engine::norm::Segments;
 use wbwam_engine::params::{Grads, ParamId, ParamStore, ParamValues};
 use wbwam_engine::rope::Rope;
 
-use crate::dit::{BlockActs, BlockContext, BlockDims, BlockScratch, DitBlock};
+use crate::conditioning::{Gelu, HeadActs, HeadScratch, OutputHead, Projection, ProjectionActs, SinusoidPrecision, TimestepActs, TimestepEmbedding};
+use crate::dit::{backward_blocks, forward_blocks, BlockActs, BlockContext, BlockDims, BlockNames, BlockScratch, DitBlock};
 use crate::init::InitRng;
 
 /// Sizes and constants of a Motion Expert.
@@ -153,19 +152,14 @@ pub struct TextInputs<'a> {
 pub struct MotionExpert {
     /// Sizes.
     pub config: MotionExpertConfig,
-    frame_in: Linear,
-    frame_out: Linear,
+    frame_proj: Projection,
     pos_emb: ParamId,
     type_emb: ParamId,
-    text_in: Linear,
-    text_out: Linear,
-    time_in: Linear,
-    time_out: Linear,
-    time_projection: Linear,
+    text_proj: Projection,
+    time: TimestepEmbedding,
     /// The DiT blocks.
     pub blocks: Vec<DitBlock>,
-    head_modulation: ParamId,
-    head: Linear,
+    head: OutputHead,
     rope: Rope,
 }
 
@@ -174,70 +168,60 @@ pub struct MotionExpert {
 pub struct MotionActs {
     batch: usize,
     text_len: usize,
+    /// Per sample: the history rows, then the future rows (one timestep each).
     segments: Segments,
     head_segments: Segments,
     frames: Vec<f32>,
-    fp_pre: Vec<f32>,
-    fp_act: Vec<f32>,
+    frame_proj: ProjectionActs,
     /// Token embedding `(B * tokens, D)`, the first block's input.
     tokens: Vec<f32>,
-    t_freq: Vec<f32>,
-    te_pre: Vec<f32>,
-    te_act: Vec<f32>,
-    e: Vec<f32>,
-    e_act: Vec<f32>,
-    e0: Vec<f32>,
-    text: Vec<f32>,
+    /// Rows `2s` (t = 0, history) and `2s + 1` (sigma_s, future).
+    time: TimestepActs,
+    text: ProjectionActs,
     mask: Vec<bool>,
-    ctx_pre: Vec<f32>,
-    ctx_act: Vec<f32>,
-    ctx: Vec<f32>,
     blocks: Vec<BlockActs>,
     head_x: Vec<f32>,
-    head_xhat: Vec<f32>,
-    head_rstd: Vec<f32>,
-    head_h: Vec<f32>,
-    head_shift: Vec<f32>,
-    head_scale: Vec<f32>,
-    /// Predicted velocity `(B, future, 63)`.
-    pub velocity: Vec<f32>,
+    head_e: Vec<f32>,
+    head: HeadActs,
+}
+
+impl MotionActs {
+    /// Predicted velocity `(B, future, 63)` of the last forward pass.
+    pub fn velocity(&self) -> &[f32] {
+        &self.head.out
+    }
 }
 
 /// Gradient buffers reused across backward passes.
 #[derive(Clone, Debug, Default)]
 pub struct MotionScratch {
     block: BlockScratch,
+    head: HeadScratch,
     dx: Vec<f32>,
     dctx: Vec<f32>,
     d_e: Vec<f32>,
     d_e0: Vec<f32>,
-    d_head_h: Vec<f32>,
     d_head_x: Vec<f32>,
-    d_head_shift: Vec<f32>,
-    d_head_scale: Vec<f32>,
-    d_small: Vec<f32>,
-    d_wide: Vec<f32>,
+    d_head_e: Vec<f32>,
+    small: Vec<f32>,
+    wide: Vec<f32>,
 }
 
 impl MotionExpert {
-    /// Registers every tensor under the reference's `state_dict` names.
+    /// Registers every tensor under the reference's `state_dict` names (in its order, which
+    /// the seeded initialization follows).
     pub fn new(config: MotionExpertConfig, store: &mut ParamStore) -> MotionExpert {
         let c = &config;
         let d = c.dim;
-        let frame_in = Linear::new(store, "frame_proj.0", c.motion_dim, d);
-        let frame_out = Linear::new(store, "frame_proj.2", d, d);
+        let frame_proj = Projection::new(store, "frame_proj", c.motion_dim, d, Gelu::Erf);
         let pos_emb = store.add("pos_emb", &[c.tokens(), d]);
         let type_emb = store.add("type_emb", &[2, d]);
-        let text_in = Linear::new(store, "text_proj.0", c.text_dim, d);
-        let text_out = Linear::new(store, "text_proj.2", d, d);
-        let time_in = Linear::new(store, "time_embedding.0", c.freq_dim, d);
-        let time_out = Linear::new(store, "time_embedding.2", d, d);
-        let time_projection = Linear::new(store, "time_projection.1", d, 6 * d);
-        let blocks = (0..c.depth).map(|i| DitBlock::new(store, &format!("blocks.{i}"), c.block_dims())).collect();
-        let head_modulation = store.add("head_modulation", &[2, d]);
-        let head = Linear::new(store, "head", d, c.motion_dim);
+        let text_proj = Projection::new(store, "text_proj", c.text_dim, d, Gelu::Erf);
+        let time = TimestepEmbedding::new(store, d, c.freq_dim, c.time_scale, SinusoidPrecision::F32);
+        let blocks = (0..c.depth).map(|i| DitBlock::new(store, &format!("blocks.{i}"), c.block_dims(), BlockNames::REFERENCE)).collect();
+        let head = OutputHead::new(store, "head_modulation", &[2, d], "head", d, c.motion_dim, c.eps);
         let rope = Rope::new(c.tokens(), c.head_dim, c.rope_theta);
-        MotionExpert { config, frame_in, frame_out, pos_emb, type_emb, text_in, text_out, time_in, time_out, time_projection, blocks, head_modulation, head, rope }
+        MotionExpert { config, frame_proj, pos_emb, type_emb, text_proj, time, blocks, head, rope }
     }
 
     /// PyTorch's default initialization: Linear U(+-1/sqrt(fan_in)), embeddings N(0, 0.02^2),
@@ -268,7 +252,7 @@ impl MotionExpert {
     }
 
     fn ensure_acts(&self, a: &mut MotionActs, batch: usize, text_len: usize) {
-        if a.batch == batch && a.text_len == text_len && !a.velocity.is_empty() {
+        if a.batch == batch && a.text_len == text_len && !a.blocks.is_empty() {
             return;
         }
         let c = &self.config;
@@ -280,53 +264,36 @@ impl MotionExpert {
             segments: Segments((0..batch).flat_map(|b| [b * t..b * t + h, b * t + h..(b + 1) * t]).collect()),
             head_segments: Segments((0..batch).map(|b| b * c.future..(b + 1) * c.future).collect()),
             frames: vec![0.0; n * c.motion_dim],
-            fp_pre: vec![0.0; n * d],
-            fp_act: vec![0.0; n * d],
             tokens: vec![0.0; n * d],
-            t_freq: vec![0.0; 2 * batch * c.freq_dim],
-            te_pre: vec![0.0; 2 * batch * d],
-            te_act: vec![0.0; 2 * batch * d],
-            e: vec![0.0; 2 * batch * d],
-            e_act: vec![0.0; 2 * batch * d],
-            e0: vec![0.0; 2 * batch * 6 * d],
-            text: vec![0.0; batch * text_len * c.text_dim],
             mask: vec![false; batch * text_len],
-            ctx_pre: vec![0.0; batch * text_len * d],
-            ctx_act: vec![0.0; batch * text_len * d],
-            ctx: vec![0.0; batch * text_len * d],
             blocks: vec![BlockActs::default(); c.depth],
             head_x: vec![0.0; batch * c.future * d],
-            head_xhat: vec![0.0; batch * c.future * d],
-            head_rstd: vec![0.0; batch * c.future],
-            head_h: vec![0.0; batch * c.future * d],
-            head_shift: vec![0.0; batch * d],
-            head_scale: vec![0.0; batch * d],
-            velocity: vec![0.0; batch * c.future * c.motion_dim],
+            head_e: vec![0.0; batch * d],
+            ..MotionActs::default()
         };
+    }
+
+    fn block_context<'a>(&'a self, a: &'a MotionActs) -> BlockContext<'a> {
+        BlockContext { batch: a.batch, tokens: self.config.tokens(), segments: &a.segments, ctx: &a.text.out, ctx_tokens: a.text_len, ctx_mask: &a.mask, rope: &self.rope }
     }
 
     /// Projects the text and computes every block's cross-attention keys and values. Call once
     /// per text batch; Euler steps reuse it.
     pub fn encode_text(&self, p: ParamValues<'_>, text: &TextInputs<'_>, batch: usize, a: &mut MotionActs) {
         self.ensure_acts(a, batch, text.len);
-        let c = &self.config;
         assert!(text.mask.chunks(text.len).all(|m| m.iter().any(|&v| v)), "every sample needs one real text token");
         let rows = batch * text.len;
-        a.text.copy_from_slice(&text.tokens[..rows * c.text_dim]);
         a.mask.copy_from_slice(&text.mask[..rows]);
-        self.text_in.forward(p, &a.text, rows, &mut a.ctx_pre);
-        gelu_erf_forward(&a.ctx_pre, &mut a.ctx_act);
-        self.text_out.forward(p, &a.ctx_act, rows, &mut a.ctx);
-        let (ctx, mask, rope, segs) = (std::mem::take(&mut a.ctx), std::mem::take(&mut a.mask), &self.rope, a.segments.clone());
-        let bc = BlockContext { batch, tokens: c.tokens(), segments: &segs, ctx: &ctx, ctx_tokens: text.len, ctx_mask: &mask, rope };
-        for (blk, ba) in self.blocks.iter().zip(a.blocks.iter_mut()) {
+        self.text_proj.forward(p, text.tokens, rows, &mut a.text);
+        let mut blocks = std::mem::take(&mut a.blocks);
+        let bc = self.block_context(a);
+        for (blk, ba) in self.blocks.iter().zip(blocks.iter_mut()) {
             blk.cross_key_values(p, &bc, ba);
         }
-        a.ctx = ctx;
-        a.mask = mask;
+        a.blocks = blocks;
     }
 
-    /// Forward pass after [`Self::encode_text`]; the velocity lands in `a.velocity`.
+    /// Forward pass after [`Self::encode_text`]; the velocity is [`MotionActs::velocity`].
     pub fn forward(&self, p: ParamValues<'_>, x: &MotionInputs<'_>, a: &mut MotionActs) {
         let c = &self.config;
         let (b, t, d, m, h) = (x.batch, c.tokens(), c.dim, c.motion_dim, c.history);
@@ -338,12 +305,10 @@ impl MotionExpert {
             rows[h * m..].copy_from_slice(&x.noisy_future[s * c.future * m..(s + 1) * c.future * m]);
         }
         // Tokens.
-        self.frame_in.forward(p, &a.frames, n, &mut a.fp_pre);
-        gelu_erf_forward(&a.fp_pre, &mut a.fp_act);
-        let x0 = &mut a.tokens;
-        self.frame_out.forward(p, &a.fp_act, n, x0);
+        self.frame_proj.forward(p, &a.frames, n, &mut a.frame_proj);
+        a.tokens.copy_from_slice(&a.frame_proj.out);
         let (pos, typ) = (p.get(self.pos_emb), p.get(self.type_emb));
-        for (r, row) in x0.chunks_exact_mut(d).enumerate() {
+        for (r, row) in a.tokens.chunks_exact_mut(d).enumerate() {
             let tok = r % t;
             let seg = usize::from(tok >= h);
             for j in 0..d {
@@ -351,59 +316,18 @@ impl MotionExpert {
             }
         }
         // Timestep conditioning: row 2s is t = 0 (history), row 2s + 1 is sigma_s (future).
-        self.timestep_features(x.sigma, &mut a.t_freq);
-        self.time_in.forward(p, &a.t_freq, 2 * b, &mut a.te_pre);
-        silu_forward(&a.te_pre, &mut a.te_act);
-        self.time_out.forward(p, &a.te_act, 2 * b, &mut a.e);
-        silu_forward(&a.e, &mut a.e_act);
-        self.time_projection.forward(p, &a.e_act, 2 * b, &mut a.e0);
-        // Blocks.
-        let (ctx, mask, segs) = (std::mem::take(&mut a.ctx), std::mem::take(&mut a.mask), a.segments.clone());
-        let bc = BlockContext { batch: b, tokens: t, segments: &segs, ctx: &ctx, ctx_tokens: a.text_len, ctx_mask: &mask, rope: &self.rope };
-        for i in 0..c.depth {
-            // Block i reads block i - 1's output in place (or the token embedding).
-            let (prev, rest) = a.blocks.split_at_mut(i);
-            let x_in = prev.last().map_or(&a.tokens, |b| &b.x_out);
-            let blk = &self.blocks[i];
-            rest[0].modulation.from_table(p.get(blk.modulation), &a.e0, d);
-            blk.forward(p, &bc, x_in, &mut rest[0]);
-        }
-        a.ctx = ctx;
-        a.mask = mask;
+        let times: Vec<f32> = x.sigma.iter().flat_map(|&s| [0.0, s]).collect();
+        self.time.forward(p, &times, &mut a.time);
+        let mut blocks = std::mem::take(&mut a.blocks);
+        forward_blocks(&self.blocks, p, &self.block_context(a), &a.tokens, &a.time.e0, &mut blocks);
+        a.blocks = blocks;
         // Output head on the future tokens; every future token carries e[s, future].
         let last = &a.blocks[c.depth - 1].x_out;
         for s in 0..b {
             a.head_x[s * c.future * d..(s + 1) * c.future * d].copy_from_slice(&last[(s * t + h) * d..(s + 1) * t * d]);
+            a.head_e[s * d..(s + 1) * d].copy_from_slice(&a.time.e[(2 * s + 1) * d..(2 * s + 2) * d]);
         }
-        let hm = p.get(self.head_modulation);
-        for s in 0..b {
-            let e = &a.e[(2 * s + 1) * d..(2 * s + 2) * d];
-            for j in 0..d {
-                a.head_shift[s * d + j] = hm[j] + e[j];
-                a.head_scale[s * d + j] = hm[d + j] + e[j];
-            }
-        }
-        layer_norm_modulated_forward(&a.head_x, d, c.eps, &a.head_segments, &a.head_shift, &a.head_scale, &mut a.head_xhat, &mut a.head_rstd, &mut a.head_h);
-        self.head.forward(p, &a.head_h, b * c.future, &mut a.velocity);
-    }
-
-    /// `[cos(t w_j), sin(t w_j)]`, `w_j = 10000^(-j/half)`, `t = time_scale * {0, sigma}`, in
-    /// f32 as the reference computes it. Output `(2B, freq_dim)`.
-    fn timestep_features(&self, sigma: &[f32], out: &mut [f32]) {
-        let half = self.config.freq_dim / 2;
-        let log_period = -(10000.0f64.ln() as f32);
-        for (s, &sg) in sigma.iter().enumerate() {
-            for seg in 0..2 {
-                let t = if seg == 0 { 0.0 } else { sg * self.config.time_scale };
-                let row = &mut out[(2 * s + seg) * 2 * half..(2 * s + seg + 1) * 2 * half];
-                for j in 0..half {
-                    let w = (log_period * j as f32 / half as f32).exp();
-                    let arg = t * w;
-                    row[j] = arg.cos();
-                    row[half + j] = arg.sin();
-                }
-            }
-        }
+        self.head.forward(p, &a.head_x, &a.head_segments, &a.head_e, &mut a.head);
     }
 
     /// Backward from `d_velocity (B, future, 63)`, accumulating into the store's gradients.
@@ -411,60 +335,27 @@ impl MotionExpert {
         let c = &self.config;
         let (b, t, d, h, f) = (a.batch, c.tokens(), c.dim, c.history, c.future);
         let n = b * t;
-        let rows_text = b * a.text_len;
         let resize = |v: &mut Vec<f32>, len: usize| {
             v.clear();
             v.resize(len, 0.0);
         };
         resize(&mut s.dx, n * d);
-        resize(&mut s.dctx, rows_text * d);
+        resize(&mut s.dctx, b * a.text_len * d);
         resize(&mut s.d_e, 2 * b * d);
         resize(&mut s.d_e0, 2 * b * 6 * d);
-        resize(&mut s.d_head_h, b * f * d);
         resize(&mut s.d_head_x, b * f * d);
-        resize(&mut s.d_head_shift, b * d);
-        resize(&mut s.d_head_scale, b * d);
+        resize(&mut s.d_head_e, b * d);
 
         // Head.
-        self.head.backward(p, g, &a.head_h, b * f, d_velocity, Some(&mut s.d_head_h), false);
-        layer_norm_modulated_backward(&s.d_head_h, &a.head_xhat, &a.head_rstd, d, &a.head_segments, &a.head_scale, &mut s.d_head_x, &mut s.d_head_shift, &mut s.d_head_scale);
-        let dhm = g.get(self.head_modulation);
-        for sm in 0..b {
-            for j in 0..d {
-                let (dsh, dsc) = (s.d_head_shift[sm * d + j], s.d_head_scale[sm * d + j]);
-                dhm[j] += dsh;
-                dhm[d + j] += dsc;
-                s.d_e[(2 * sm + 1) * d + j] += dsh + dsc;
-            }
-        }
+        self.head.backward(p, g, &a.head_segments, &a.head, d_velocity, &mut s.d_head_x, &mut s.d_head_e, &mut s.head);
         for sm in 0..b {
             s.dx[(sm * t + h) * d..(sm + 1) * t * d].copy_from_slice(&s.d_head_x[sm * f * d..(sm + 1) * f * d]);
+            s.d_e[(2 * sm + 1) * d..(2 * sm + 2) * d].copy_from_slice(&s.d_head_e[sm * d..(sm + 1) * d]);
         }
-
-        // Blocks, last to first.
-        let bc = BlockContext { batch: b, tokens: t, segments: &a.segments, ctx: &a.ctx, ctx_tokens: a.text_len, ctx_mask: &a.mask, rope: &self.rope };
-        for i in (0..c.depth).rev() {
-            let blk = &self.blocks[i];
-            blk.backward(p, g, &bc, &a.blocks[i], &mut s.dx, &mut s.dctx, &mut s.block);
-            s.block.d_modulation.to_table_grad(g.get(blk.modulation), &mut s.d_e0, d);
-        }
-
-        // Timestep conditioning: e0 = Linear(SiLU(e)); e = Linear(SiLU(Linear(freq))).
-        resize(&mut s.d_small, 2 * b * d);
-        self.time_projection.backward(p, g, &a.e_act, 2 * b, &s.d_e0, Some(&mut s.d_small), false);
-        silu_backward(&a.e, &mut s.d_small);
-        for (de, v) in s.d_e.iter_mut().zip(&s.d_small) {
-            *de += v;
-        }
-        self.time_out.backward(p, g, &a.te_act, 2 * b, &s.d_e, Some(&mut s.d_small), false);
-        silu_backward(&a.te_pre, &mut s.d_small);
-        self.time_in.backward(p, g, &a.t_freq, 2 * b, &s.d_small, None, false);
-
-        // Text projection (the encoder is frozen: no gradient into the token embeddings).
-        resize(&mut s.d_wide, rows_text * d);
-        self.text_out.backward(p, g, &a.ctx_act, rows_text, &s.dctx, Some(&mut s.d_wide), false);
-        gelu_erf_backward(&a.ctx_pre, &mut s.d_wide);
-        self.text_in.backward(p, g, &a.text, rows_text, &s.d_wide, None, false);
+        backward_blocks(&self.blocks, p, g, &self.block_context(a), &a.blocks, &mut s.dx, &mut s.dctx, &mut s.d_e0, &mut s.block);
+        self.time.backward(p, g, &a.time, &mut s.d_e, &s.d_e0, &mut s.small);
+        // The text encoder is frozen: no gradient into the token embeddings.
+        self.text_proj.backward(p, g, &a.text, &s.dctx, None, &mut s.wide);
 
         // Embeddings and frame projection.
         let dpos = g.get(self.pos_emb);
@@ -481,9 +372,6 @@ impl MotionExpert {
                 dtyp[seg * d + j] += row[j];
             }
         }
-        resize(&mut s.d_wide, n * d);
-        self.frame_out.backward(p, g, &a.fp_act, n, &s.dx, Some(&mut s.d_wide), false);
-        gelu_erf_backward(&a.fp_pre, &mut s.d_wide);
-        self.frame_in.backward(p, g, &a.frames, n, &s.d_wide, None, false);
+        self.frame_proj.backward(p, g, &a.frame_proj, &s.dx, None, &mut s.wide);
     }
 }

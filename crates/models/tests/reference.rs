@@ -99,12 +99,12 @@ fn velocity_loss_and_gradients_match_the_reference() {
     let text_in = TextInputs { tokens: &text, mask: &mask, len: text_len };
     model.encode_text(store.values(), &text_in, batch, &mut acts);
     model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: &x_sigma, sigma: &sigma }, &mut acts);
-    let dv = max_abs_diff(&acts.velocity, &fx.tensor("output.velocity"));
+    let dv = max_abs_diff(acts.velocity(), &fx.tensor("output.velocity"));
     println!("velocity max |diff| = {dv:.2e}");
     assert!(dv < 1e-4, "velocity differs by {dv}");
 
     let mut d_vel = vec![0.0; fut.len()];
-    let loss = flow::mse_with_grad(&acts.velocity, &target, &mut d_vel);
+    let loss = flow::mse_with_grad(acts.velocity(), &target, &mut d_vel);
     let want_loss = fx.tensor("output.loss")[0];
     println!("loss {loss} vs reference {want_loss}");
     assert!((loss - want_loss).abs() < 1e-4);
@@ -139,7 +139,7 @@ fn four_step_sample_matches_the_reference() {
     flow::sample_euler(&mut x, 4, |x_sigma, sigma_i, v| {
         let sigma = vec![sigma_i; batch];
         model.forward(store.values(), &MotionInputs { batch, history: &hist, noisy_future: x_sigma, sigma: &sigma }, &mut acts);
-        v.copy_from_slice(&acts.velocity);
+        v.copy_from_slice(acts.velocity());
     });
     let d = max_abs_diff(&x, &fx.tensor("output.sample"));
     println!("sample max |diff| = {d:.2e}");

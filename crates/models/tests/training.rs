@@ -44,11 +44,11 @@ fn shapes_through_the_model_for_several_batch_and_text_sizes() {
         let sigma = vec![0.5; b];
         model.encode_text(store.values(), &TextInputs { tokens: &x.text, mask: &x.mask, len: l }, b, &mut acts);
         model.forward(store.values(), &MotionInputs { batch: b, history: &x.history, noisy_future: &x.future, sigma: &sigma }, &mut acts);
-        assert_eq!(acts.velocity.len(), b * c.future * c.motion_dim, "velocity is (B, 32, 63)");
-        assert!(acts.velocity.iter().all(|v| v.is_finite()));
+        assert_eq!(acts.velocity().len(), b * c.future * c.motion_dim, "velocity is (B, 32, 63)");
+        assert!(acts.velocity().iter().all(|v| v.is_finite()));
         store.zero_grad();
         let (p, mut g) = store.split();
-        model.backward(p, &mut g, &acts, &vec![1e-3; acts.velocity.len()], &mut scratch);
+        model.backward(p, &mut g, &acts, &vec![1e-3; acts.velocity().len()], &mut scratch);
         assert_eq!(store.grad.len(), store.data.len());
         assert!(store.grad.iter().all(|v| v.is_finite()));
         // Every block's modulation table receives gradient (each sublayer is on the path).
@@ -71,7 +71,7 @@ fn padded_text_does_not_change_the_output() {
         let mut acts = MotionActs::default();
         model.encode_text(store.values(), &TextInputs { tokens: &x.text, mask: &x.mask, len: l }, b, &mut acts);
         model.forward(store.values(), &MotionInputs { batch: b, history: &x.history, noisy_future: &x.future, sigma: &sigma }, &mut acts);
-        acts.velocity
+        acts.velocity().to_vec()
     };
     let before = run(&x);
     for (i, m) in x.mask.clone().iter().enumerate() {
@@ -108,7 +108,7 @@ fn loss_falls_on_a_fixed_batch() {
         model.encode_text(store.values(), &TextInputs { tokens: &x.text, mask: &x.mask, len: l }, b, &mut acts);
         model.forward(store.values(), &MotionInputs { batch: b, history: &x.history, noisy_future: &x_sigma, sigma: &sigma }, &mut acts);
         let mut d = vec![0.0; target.len()];
-        losses.push(flow::mse_with_grad(&acts.velocity, &target, &mut d));
+        losses.push(flow::mse_with_grad(acts.velocity(), &target, &mut d));
         store.zero_grad();
         let (p, mut g) = store.split();
         model.backward(p, &mut g, &acts, &d, &mut scratch);

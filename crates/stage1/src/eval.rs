@@ -203,7 +203,7 @@ pub fn sample_windows(
         flow::sample_euler(&mut x, steps, |x_sigma, sigma_i, v| {
             let sigma = vec![sigma_i; b];
             model.forward(store.values(), &MotionInputs { batch: b, history: &mb.history, noisy_future: x_sigma, sigma: &sigma }, &mut acts);
-            v.copy_from_slice(&acts.velocity);
+            v.copy_from_slice(acts.velocity());
         });
         for (i, &(seq, start)) in chunk.iter().enumerate() {
             let last = &corpus.poses(seq)[(start + HISTORY - 1) * POSE_DIM..(start + HISTORY) * POSE_DIM];

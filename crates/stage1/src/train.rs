@@ -187,7 +187,7 @@ impl<'c> Trainer<'c> {
         self.model.encode_text(p, &TextInputs { tokens: &text.tokens, mask: &text.mask, len: text.len }, b, &mut self.acts);
         self.model.forward(p, &MotionInputs { batch: b, history, noisy_future: x_sigma, sigma }, &mut self.acts);
         let mut d_vel = vec![0.0f32; target.len()];
-        let loss = flow::mse_with_grad(&self.acts.velocity, target, &mut d_vel);
+        let loss = flow::mse_with_grad(self.acts.velocity(), target, &mut d_vel);
         if backward {
             self.store.zero_grad();
             let (p, mut g) = self.store.split();
