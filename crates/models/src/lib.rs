@@ -16,6 +16,7 @@ pub mod flow;
 pub mod init;
 pub mod mot;
 pub mod motion_expert;
+pub mod video_expert;
 
 /// Errors of the models crate.
 #[derive(Debug, thiserror::Error)]
@@ -25,5 +26,13 @@ pub enum ModelsError {
     UnknownPreset {
         /// The name given.
         name: String,
+    },
+    /// A configuration value that cannot work, by its field.
+    #[error("{field}: {message}")]
+    Config {
+        /// The field, as `expert.name`.
+        field: String,
+        /// What is wrong.
+        message: String,
     },
 }

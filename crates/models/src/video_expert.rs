@@ -1,0 +1,401 @@
+//! The Video Expert: Wan2.2's DiT (the TI2V model), with Wan2.2's parameter names and layout,
+//! so a `WanModel` `state_dict` loads as is. The exact semantics, with line references to the
+//! wheel `wan22==2.2.11`, are in `scripts/reference/WAN_SEMANTICS.md`; in short:
+//!
+//! ```text
+//! latents (B, C, F, H, W) -> patches (B * L, C pt ph pw), L = F/pt * H/ph * W/pw, w fastest
+//! x   = patch_embedding(patches)                       a Conv3d with stride = kernel: a Linear
+//! e   = time MLP(sinusoid_f64(1000 sigma))            one row per (sample, latent frame)
+//! e0  = SiLU - Linear(D, 6D) (e)
+//! ctx = Linear(Dt,D) - GELU(tanh) - Linear(D,D) (text zero-padded to text_len; nothing masked)
+//! x   = blocks(x, modulation + e0, ctx)                3-D interleaved RoPE, cross norm `norm3`
+//! out = head.head(LN(x) * (1 + scale) + shift)        (shift, scale) = head.modulation + e
+//! out -> (B, C, F, H, W)                               the head's features channel fastest
+//! ```
+//!
+//! TI2V conditions on its first latent frame by giving that frame's tokens sigma = 0; here the
+//! flow time comes per latent frame, so that is `sigma[b, 0] = 0`.
+
+use serde::{Deserialize, Serialize};
+use wbwam_engine::linear::Linear;
+use wbwam_engine::norm::Segments;
+use wbwam_engine::params::{Grads, ParamStore, ParamValues};
+use wbwam_engine::rope::Rope;
+
+use crate::conditioning::{Gelu, HeadActs, HeadScratch, OutputHead, Projection, ProjectionActs, SinusoidPrecision, TimestepActs, TimestepEmbedding};
+use crate::dit::{backward_blocks, forward_blocks, BlockActs, BlockContext, BlockDims, BlockNames, BlockScratch, DitBlock};
+use crate::init::InitRng;
+use crate::ModelsError;
+
+/// Sizes of a Video Expert (Wan2.2's constructor arguments).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VideoExpertConfig {
+    /// Latent channels in (`in_dim`).
+    pub in_channels: usize,
+    /// Latent channels out (`out_dim`).
+    pub out_channels: usize,
+    /// Patch (frames, rows, columns) of latent cells per token.
+    pub patch: [usize; 3],
+    /// Model width D (Wan's q is `Linear(D, D)`: D = heads x head_dim).
+    pub dim: usize,
+    /// Number of blocks.
+    pub depth: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// Width of one head.
+    pub head_dim: usize,
+    /// FFN hidden width.
+    pub ffn_dim: usize,
+    /// Width of the text encoder's token embeddings.
+    pub text_dim: usize,
+    /// Text tokens per sample after zero-padding.
+    pub text_len: usize,
+    /// Size of the sinusoidal timestep embedding.
+    pub freq_dim: usize,
+    /// RoPE base.
+    pub rope_theta: f64,
+    /// LayerNorm/RMSNorm epsilon.
+    pub eps: f32,
+}
+
+/// Names of the built-in presets.
+pub const PRESETS: [&str; 2] = ["cpu", "wan2.2-ti2v-5b"];
+
+impl VideoExpertConfig {
+    /// A preset: `cpu` trains beside the `small` Motion Expert on a 2-core machine (its head
+    /// geometry, 4 x 32); `wan2.2-ti2v-5b` is the real model's size.
+    pub fn preset(name: &str) -> Option<VideoExpertConfig> {
+        let base = VideoExpertConfig {
+            in_channels: 48,
+            out_channels: 48,
+            patch: [1, 2, 2],
+            dim: 128,
+            depth: 4,
+            heads: 4,
+            head_dim: 32,
+            ffn_dim: 512,
+            text_dim: 384,
+            text_len: 32,
+            freq_dim: 256,
+            rope_theta: 10000.0,
+            eps: 1e-6,
+        };
+        Some(match name {
+            "cpu" => base,
+            "wan2.2-ti2v-5b" => VideoExpertConfig { dim: 3072, depth: 30, heads: 24, head_dim: 128, ffn_dim: 14336, text_dim: 4096, text_len: 512, ..base },
+            _ => return None,
+        })
+    }
+
+    /// Checks what Wan's layout requires.
+    pub fn validate(&self) -> Result<(), ModelsError> {
+        let bad = |field: &str, message: String| Err(ModelsError::Config { field: format!("video.{field}"), message });
+        if self.heads * self.head_dim != self.dim {
+            return bad("dim", format!("Wan2.2's q is Linear(dim, dim): dim {} must be heads x head_dim = {} x {}", self.dim, self.heads, self.head_dim));
+        }
+        if self.head_dim % 2 != 0 || self.head_dim / 2 < 3 {
+            return bad("head_dim", format!("the 3-D RoPE needs an even head_dim of at least 6, not {}", self.head_dim));
+        }
+        if self.patch.contains(&0) {
+            return bad("patch", format!("{:?} has a zero size", self.patch));
+        }
+        Ok(())
+    }
+
+    /// Latent cells per token.
+    pub fn patch_cells(&self) -> usize {
+        self.patch.iter().product()
+    }
+
+    /// Number of trainable scalars, without allocating them.
+    pub fn param_count(&self) -> usize {
+        let (d, f) = (self.dim, self.ffn_dim);
+        let lin = |i: usize, o: usize| i * o + o;
+        let attn = 4 * lin(d, d) + 2 * d;
+        let block = 2 * attn + 2 * d + lin(d, f) + lin(f, d) + 6 * d;
+        lin(self.in_channels * self.patch_cells(), d) + lin(self.text_dim, d) + lin(d, d) + lin(self.freq_dim, d) + lin(d, d) + lin(d, 6 * d) + self.depth * block + 2 * d + lin(d, self.patch_cells() * self.out_channels)
+    }
+
+    fn block_dims(&self) -> BlockDims {
+        BlockDims { dim: self.dim, heads: self.heads, head_dim: self.head_dim, ffn_dim: self.ffn_dim, eps: self.eps }
+    }
+}
+
+/// A latent video's grid, in latent cells.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LatentGrid {
+    /// Latent frames F.
+    pub frames: usize,
+    /// Rows H.
+    pub height: usize,
+    /// Columns W.
+    pub width: usize,
+}
+
+/// What one forward pass reads.
+pub struct VideoInputs<'a> {
+    /// Batch size B.
+    pub batch: usize,
+    /// The latent grid of every sample.
+    pub grid: LatentGrid,
+    /// Noisy latents `(B, C_in, F, H, W)`.
+    pub latents: &'a [f32],
+    /// Flow time per latent frame `(B, F)`, sigma = 1 is noise ([`crate::flow`]); the
+    /// conditioning frame has 0.
+    pub sigma: &'a [f32],
+}
+
+/// The Video Expert's parameters (handles into a [`ParamStore`]).
+#[derive(Clone, Debug)]
+pub struct VideoExpert {
+    /// Sizes.
+    pub config: VideoExpertConfig,
+    patch_embedding: Linear,
+    text_embedding: Projection,
+    time: TimestepEmbedding,
+    /// The DiT blocks.
+    pub blocks: Vec<DitBlock>,
+    head: OutputHead,
+}
+
+/// Saved activations of a forward pass.
+#[derive(Clone, Debug, Default)]
+pub struct VideoActs {
+    batch: usize,
+    tokens_per_frame: usize,
+    segments: Segments,
+    rope: Option<Rope>,
+    patches: Vec<f32>,
+    tokens: Vec<f32>,
+    time: TimestepActs,
+    text: ProjectionActs,
+    mask: Vec<bool>,
+    blocks: Vec<BlockActs>,
+    head: HeadActs,
+    /// Output `(B, C_out, F, H, W)`: the flow velocity of every latent cell.
+    pub out: Vec<f32>,
+}
+
+/// Gradient buffers of the backward pass.
+#[derive(Clone, Debug, Default)]
+pub struct VideoScratch {
+    block: BlockScratch,
+    head: HeadScratch,
+    d_head_out: Vec<f32>,
+    dx: Vec<f32>,
+    dctx: Vec<f32>,
+    d_e: Vec<f32>,
+    d_e0: Vec<f32>,
+    d_patches: Vec<f32>,
+    small: Vec<f32>,
+    /// d(latents) `(B, C_in, F, H, W)` of the last backward.
+    pub d_latents: Vec<f32>,
+}
+
+impl VideoExpert {
+    /// Registers every tensor under Wan2.2's `state_dict` names and shapes.
+    pub fn new(config: VideoExpertConfig, store: &mut ParamStore) -> Result<VideoExpert, ModelsError> {
+        config.validate()?;
+        let c = &config;
+        let d = c.dim;
+        let [pt, ph, pw] = c.patch;
+        // A Conv3d with stride = kernel is a Linear over the flattened (C, pt, ph, pw) patch.
+        let patch_embedding = Linear {
+            weight: store.add("patch_embedding.weight", &[d, c.in_channels, pt, ph, pw]),
+            bias: store.add("patch_embedding.bias", &[d]),
+            d_in: c.in_channels * c.patch_cells(),
+            d_out: d,
+        };
+        let text_embedding = Projection::new(store, "text_embedding", c.text_dim, d, Gelu::Tanh);
+        let time = TimestepEmbedding::new(store, d, c.freq_dim, 1000.0, SinusoidPrecision::F64);
+        let blocks = (0..c.depth).map(|i| DitBlock::new(store, &format!("blocks.{i}"), c.block_dims(), BlockNames::WAN)).collect();
+        let head = OutputHead::new(store, "head.modulation", &[1, 2, d], "head.head", d, c.patch_cells() * c.out_channels, c.eps);
+        Ok(VideoExpert { config, patch_embedding, text_embedding, time, blocks, head })
+    }
+
+    /// Wan2.2's initialization (`init_weights`): Xavier-uniform weights and zero biases, the
+    /// text and time embeddings N(0, 0.02^2), the output head zero, modulations N(0, 1/D),
+    /// norms 1 and 0.
+    pub fn init(&self, store: &mut ParamStore, seed: u64) {
+        let mut rng = InitRng::new(seed);
+        let d = self.config.dim as f32;
+        for i in 0..store.entries().len() {
+            let e = store.entries()[i].clone();
+            let v = store.get_mut(store.id(&e.name).expect("registered"));
+            if e.name.ends_with("modulation") {
+                rng.normal(v, 1.0 / d.sqrt());
+            } else if e.name.contains("norm") {
+                v.fill(if e.name.ends_with(".weight") { 1.0 } else { 0.0 });
+            } else if e.name == "head.head.weight" || e.name.ends_with(".bias") {
+                v.fill(0.0);
+            } else if e.name.starts_with("text_embedding") || e.name.starts_with("time_embedding") {
+                rng.normal(v, 0.02);
+            } else {
+                let fan_out = e.shape[0];
+                let fan_in: usize = e.shape[1..].iter().product();
+                rng.uniform(v, (6.0 / (fan_in + fan_out) as f32).sqrt());
+            }
+        }
+    }
+
+    /// Tokens per sample of a grid.
+    pub fn tokens(&self, grid: LatentGrid) -> usize {
+        let [pt, ph, pw] = self.config.patch;
+        grid.frames / pt * (grid.height / ph) * (grid.width / pw)
+    }
+
+    /// `latents (B, C, F, H, W)` into `patches (B * L, C pt ph pw)`; with `inverse`, scatters
+    /// patches back into latents (the backward). The patch vector is `((c pt + i) ph + j) pw + k`.
+    fn patchify(&self, batch: usize, grid: LatentGrid, channels: usize, latents: &mut [f32], patches: &mut [f32], inverse: bool) {
+        let [pt, ph, pw] = self.config.patch;
+        let (fp, hp, wp) = (grid.frames / pt, grid.height / ph, grid.width / pw);
+        let cells = pt * ph * pw;
+        let (hw, fhw) = (grid.height * grid.width, grid.frames * grid.height * grid.width);
+        let mut n = 0;
+        for b in 0..batch {
+            for f in 0..fp {
+                for h in 0..hp {
+                    for w in 0..wp {
+                        let row = &mut patches[n * channels * cells..(n + 1) * channels * cells];
+                        for c in 0..channels {
+                            for i in 0..pt {
+                                for j in 0..ph {
+                                    for k in 0..pw {
+                                        let src = (b * channels + c) * fhw + (f * pt + i) * hw + (h * ph + j) * grid.width + w * pw + k;
+                                        let dst = ((c * pt + i) * ph + j) * pw + k;
+                                        if inverse {
+                                            latents[src] = row[dst];
+                                        } else {
+                                            row[dst] = latents[src];
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                        n += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The head's rows `(B * L, pt ph pw C_out)` (channel fastest) into `(B, C_out, F, H, W)`;
+    /// with `inverse`, the other way.
+    fn unpatchify(&self, batch: usize, grid: LatentGrid, rows: &mut [f32], latents: &mut [f32], inverse: bool) {
+        let [pt, ph, pw] = self.config.patch;
+        let co = self.config.out_channels;
+        let (fp, hp, wp) = (grid.frames / pt, grid.height / ph, grid.width / pw);
+        let (hw, fhw) = (grid.height * grid.width, grid.frames * grid.height * grid.width);
+        let mut n = 0;
+        for b in 0..batch {
+            for f in 0..fp {
+                for h in 0..hp {
+                    for w in 0..wp {
+                        for i in 0..pt {
+                            for j in 0..ph {
+                                for k in 0..pw {
+                                    for c in 0..co {
+                                        let feature = n * pt * ph * pw * co + ((i * ph + j) * pw + k) * co + c;
+                                        let cell = (b * co + c) * fhw + (f * pt + i) * hw + (h * ph + j) * grid.width + w * pw + k;
+                                        if inverse {
+                                            rows[feature] = latents[cell];
+                                        } else {
+                                            latents[cell] = rows[feature];
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                        n += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    fn block_context<'a>(&self, a: &'a VideoActs) -> BlockContext<'a> {
+        BlockContext {
+            batch: a.batch,
+            tokens: a.tokens.len() / (a.batch * self.config.dim),
+            segments: &a.segments,
+            ctx: &a.text.out,
+            ctx_tokens: self.config.text_len,
+            ctx_mask: &a.mask,
+            rope: a.rope.as_ref().expect("forward sets the RoPE"),
+        }
+    }
+
+    /// Projects the text `(B, text_len, text_dim)` (zero-padded: Wan attends the padding) and
+    /// computes every block's cross-attention keys and values; Euler steps reuse them.
+    pub fn encode_text(&self, p: ParamValues<'_>, context: &[f32], batch: usize, a: &mut VideoActs) {
+        let rows = batch * self.config.text_len;
+        a.batch = batch;
+        a.mask = vec![true; rows];
+        self.text_embedding.forward(p, context, rows, &mut a.text);
+        a.blocks.resize(self.config.depth, BlockActs::default());
+        for (blk, ba) in self.blocks.iter().zip(a.blocks.iter_mut()) {
+            blk.cross_attn.key_values(p, &a.text.out, rows, None, &mut ba.cross_kv);
+        }
+    }
+
+    /// Forward pass after [`Self::encode_text`]; the output lands in `a.out`.
+    pub fn forward(&self, p: ParamValues<'_>, x: &VideoInputs<'_>, a: &mut VideoActs) {
+        let c = &self.config;
+        let (b, d, g) = (x.batch, c.dim, x.grid);
+        assert_eq!(a.batch, b, "encode_text was called for another batch size");
+        assert_eq!(x.sigma.len(), b * g.frames, "one flow time per (sample, latent frame)");
+        let tokens = self.tokens(g);
+        let per_frame = tokens / (g.frames / c.patch[0]);
+        a.tokens_per_frame = per_frame;
+        a.segments = Segments((0..b * (g.frames / c.patch[0])).map(|s| s * per_frame..(s + 1) * per_frame).collect());
+        a.rope = Some(Rope::grid_3d(0..g.frames / c.patch[0], g.height / c.patch[1], g.width / c.patch[2], c.head_dim, c.rope_theta));
+        a.patches.resize(b * tokens * c.in_channels * c.patch_cells(), 0.0);
+        a.tokens.resize(b * tokens * d, 0.0);
+        let mut latents = x.latents.to_vec();
+        self.patchify(b, g, c.in_channels, &mut latents, &mut a.patches, false);
+        self.patch_embedding.forward(p, &a.patches, b * tokens, &mut a.tokens);
+        // One timestep row per (sample, latent frame), in segment order.
+        let sigma: Vec<f32> = if c.patch[0] == 1 { x.sigma.to_vec() } else { x.sigma.chunks(c.patch[0]).map(|s| s[0]).collect() };
+        self.time.forward(p, &sigma, &mut a.time);
+        let mut blocks = std::mem::take(&mut a.blocks);
+        forward_blocks(&self.blocks, p, &self.block_context(a), &a.tokens, &a.time.e0, &mut blocks);
+        a.blocks = blocks;
+        let last = &a.blocks[c.depth - 1].x_out;
+        self.head.forward(p, last, &a.segments, &a.time.e, &mut a.head);
+        a.out.resize(b * c.out_channels * g.frames * g.height * g.width, 0.0);
+        let mut rows = std::mem::take(&mut a.head.out);
+        self.unpatchify(b, g, &mut rows, &mut a.out, false);
+        a.head.out = rows;
+    }
+
+    /// Backward from `d_out (B, C_out, F, H, W)`; accumulates the parameter gradients and
+    /// writes `s.d_latents`.
+    pub fn backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, x: &VideoInputs<'_>, a: &VideoActs, d_out: &[f32], s: &mut VideoScratch) {
+        let c = &self.config;
+        let (b, d, grid) = (x.batch, c.dim, x.grid);
+        let tokens = self.tokens(grid);
+        let n = b * tokens;
+        let resize = |v: &mut Vec<f32>, len: usize| {
+            v.clear();
+            v.resize(len, 0.0);
+        };
+        resize(&mut s.d_head_out, a.head.out.len());
+        resize(&mut s.dx, n * d);
+        resize(&mut s.dctx, a.text.out.len());
+        resize(&mut s.d_e, a.time.e.len());
+        resize(&mut s.d_e0, a.time.e0.len());
+        resize(&mut s.d_patches, a.patches.len());
+        resize(&mut s.d_latents, x.latents.len());
+        let mut d_out = d_out.to_vec();
+        self.unpatchify(b, grid, &mut s.d_head_out, &mut d_out, true);
+        self.head.backward(p, g, &a.segments, &a.head, &s.d_head_out, &mut s.dx, &mut s.d_e, &mut s.head);
+        backward_blocks(&self.blocks, p, g, &self.block_context(a), &a.blocks, &mut s.dx, &mut s.dctx, &mut s.d_e0, &mut s.block);
+        self.time.backward(p, g, &a.time, &mut s.d_e, &s.d_e0, &mut s.small);
+        self.text_embedding.backward(p, g, &a.text, &s.dctx, None, &mut s.small);
+        self.patch_embedding.backward(p, g, &a.patches, n, &s.dx, Some(&mut s.d_patches), false);
+        let mut d_patches = std::mem::take(&mut s.d_patches);
+        self.patchify(b, grid, c.in_channels, &mut s.d_latents, &mut d_patches, true);
+        s.d_patches = d_patches;
+    }
+}
