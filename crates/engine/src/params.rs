@@ -72,6 +72,8 @@ pub enum ParamError {
 pub struct ParamStore {
     entries: Vec<ParamEntry>,
     by_name: HashMap<String, ParamId>,
+    /// Put before every name [`Self::add`] registers (a model of several parts: `video.`).
+    prefix: String,
     /// Every parameter, concatenated in registration order.
     pub data: Vec<f32>,
     /// Gradients, same layout as `data`; allocated on first use, so inference-only models
@@ -85,8 +87,20 @@ impl ParamStore {
         ParamStore::default()
     }
 
-    /// Registers a zero-filled tensor. Panics on a duplicate name (a programming error).
+    /// Sets the prefix of the names registered from now on (`""` for none).
+    pub fn set_prefix(&mut self, prefix: &str) {
+        self.prefix = prefix.to_string();
+    }
+
+    /// The prefix [`Self::add`] puts before names.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// Registers a zero-filled tensor under `prefix + name`. Panics on a duplicate name (a
+    /// programming error).
     pub fn add(&mut self, name: &str, shape: &[usize]) -> ParamId {
+        let name = &format!("{}{name}", self.prefix);
         assert!(!self.by_name.contains_key(name), "parameter {name} registered twice");
         let len = shape.iter().product();
         let id = ParamId(self.entries.len());
@@ -181,14 +195,25 @@ impl ParamStore {
 
     /// As [`Self::load_safetensors`], reading tensor `prefix + name` for each parameter.
     pub fn load_prefixed(&mut self, bytes: &[u8], path: &Path, prefix: &str) -> Result<(), ParamError> {
+        self.load_renamed(bytes, path, |name| Some(format!("{prefix}{name}")))
+    }
+
+    /// Fills the parameters whose names start with `scope` from a file that names them without
+    /// it (one part of a larger model from that part's own checkpoint); the others are kept.
+    pub fn load_scope(&mut self, bytes: &[u8], path: &Path, scope: &str) -> Result<(), ParamError> {
+        self.load_renamed(bytes, path, |name| name.strip_prefix(scope).map(str::to_string))
+    }
+
+    /// Fills each parameter for which `file_name(name)` gives a tensor name from that tensor.
+    fn load_renamed(&mut self, bytes: &[u8], path: &Path, file_name: impl Fn(&str) -> Option<String>) -> Result<(), ParamError> {
         let st = safetensors::SafeTensors::deserialize(bytes)
             .map_err(|e| ParamError::Format { path: path.to_path_buf(), message: e.to_string() })?;
         for i in 0..self.entries.len() {
-            let (name, shape, offset, len) = {
+            let (shape, offset, len) = {
                 let e = &self.entries[i];
-                (e.name.clone(), e.shape.clone(), e.offset, e.len)
+                (e.shape.clone(), e.offset, e.len)
             };
-            let full = format!("{prefix}{name}");
+            let Some(full) = file_name(&self.entries[i].name) else { continue };
             let t = st.tensor(&full).map_err(|_| ParamError::Missing { path: path.to_path_buf(), name: full.clone() })?;
             if t.dtype() != Dtype::F32 || t.shape() != shape.as_slice() {
                 return Err(ParamError::Mismatch {

@@ -41,3 +41,41 @@ impl InitRng {
         }
     }
 }
+
+/// The tensors one part of a model registered in a shared store: their entry indices and the
+/// prefix they share (so a part initializes only its own tensors, by its own names).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ParamScope {
+    entries: std::ops::Range<usize>,
+    prefix: String,
+}
+
+impl ParamScope {
+    /// Starts a scope at the store's next entry, under its current prefix.
+    pub fn open(store: &wbwam_engine::params::ParamStore) -> ParamScope {
+        let n = store.entries().len();
+        ParamScope { entries: n..n, prefix: store.prefix().to_string() }
+    }
+
+    /// Ends the scope after the entries registered since [`Self::open`].
+    pub fn close(mut self, store: &wbwam_engine::params::ParamStore) -> ParamScope {
+        self.entries.end = store.entries().len();
+        self
+    }
+
+    /// `(name without the prefix, entry)` of every tensor of the scope.
+    pub fn entries(&self, store: &wbwam_engine::params::ParamStore) -> Vec<(String, wbwam_engine::params::ParamEntry)> {
+        store.entries()[self.entries.clone()].iter().map(|e| (e.name[self.prefix.len()..].to_string(), e.clone())).collect()
+    }
+
+    /// The scope's scalars in the store's flat buffers (a part's own optimizer works on them).
+    pub fn scalars(&self, store: &wbwam_engine::params::ParamStore) -> std::ops::Range<usize> {
+        let e = &store.entries()[self.entries.clone()];
+        e.first().map_or(0, |f| f.offset)..e.last().map_or(0, |l| l.offset + l.len)
+    }
+
+    /// The prefix of the scope's names.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+}

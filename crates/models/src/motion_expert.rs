@@ -22,7 +22,7 @@ use wbwam_engine::rope::Rope;
 
 use crate::conditioning::{Gelu, HeadActs, HeadScratch, OutputHead, Projection, ProjectionActs, SinusoidPrecision, TimestepActs, TimestepEmbedding};
 use crate::dit::{backward_blocks, forward_blocks, BlockActs, BlockContext, BlockDims, BlockNames, BlockScratch, DitBlock};
-use crate::init::InitRng;
+use crate::init::{InitRng, ParamScope};
 
 /// Sizes and constants of a Motion Expert.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -161,6 +161,8 @@ pub struct MotionExpert {
     pub blocks: Vec<DitBlock>,
     head: OutputHead,
     rope: Rope,
+    /// The tensors this expert registered.
+    pub scope: ParamScope,
 }
 
 /// Saved activations of a forward pass, allocated once per (batch, text length).
@@ -211,6 +213,7 @@ impl MotionExpert {
     /// Registers every tensor under the reference's `state_dict` names (in its order, which
     /// the seeded initialization follows).
     pub fn new(config: MotionExpertConfig, store: &mut ParamStore) -> MotionExpert {
+        let scope = ParamScope::open(store);
         let c = &config;
         let d = c.dim;
         let frame_proj = Projection::new(store, "frame_proj", c.motion_dim, d, Gelu::Erf);
@@ -221,7 +224,8 @@ impl MotionExpert {
         let blocks = (0..c.depth).map(|i| DitBlock::new(store, &format!("blocks.{i}"), c.block_dims(), BlockNames::REFERENCE)).collect();
         let head = OutputHead::new(store, "head_modulation", &[2, d], "head", d, c.motion_dim, c.eps);
         let rope = Rope::new(c.tokens(), c.head_dim, c.rope_theta);
-        MotionExpert { config, frame_proj, pos_emb, type_emb, text_proj, time, blocks, head, rope }
+        let scope = scope.close(store);
+        MotionExpert { config, frame_proj, pos_emb, type_emb, text_proj, time, blocks, head, rope, scope }
     }
 
     /// PyTorch's default initialization: Linear U(+-1/sqrt(fan_in)), embeddings N(0, 0.02^2),
@@ -229,24 +233,21 @@ impl MotionExpert {
     pub fn init(&self, store: &mut ParamStore, seed: u64) {
         let mut rng = InitRng::new(seed);
         let d = self.config.dim;
-        for i in 0..store.entries().len() {
-            let e = store.entries()[i].clone();
-            let id = store.id(&e.name).expect("registered");
-            let v = store.get_mut(id);
-            if e.name.ends_with("modulation") {
+        let entries = self.scope.entries(store);
+        for (name, e) in &entries {
+            let v = &mut store.data[e.offset..e.offset + e.len];
+            if name.ends_with("modulation") {
                 rng.normal(v, 1.0 / (d as f32).sqrt());
-            } else if e.name == "pos_emb" || e.name == "type_emb" {
+            } else if name == "pos_emb" || name == "type_emb" {
                 rng.normal(v, 0.02);
-            } else if e.name.contains("norm") {
-                v.fill(if e.name.ends_with(".weight") { 1.0 } else { 0.0 });
-            } else if e.name.ends_with(".weight") {
-                let fan_in = e.shape[1];
-                rng.uniform(v, 1.0 / (fan_in as f32).sqrt());
+            } else if name.contains("norm") {
+                v.fill(if name.ends_with(".weight") { 1.0 } else { 0.0 });
+            } else if name.ends_with(".weight") {
+                rng.uniform(v, 1.0 / (e.shape[1] as f32).sqrt());
             } else {
                 // A Linear bias: same bound as its weight's fan-in.
-                let w = store.entries().iter().find(|w| w.name == e.name.replace(".bias", ".weight")).expect("bias has a weight");
-                let fan_in = w.shape[1];
-                rng.uniform(store.get_mut(id), 1.0 / (fan_in as f32).sqrt());
+                let w = entries.iter().find(|(n, _)| *n == name.replace(".bias", ".weight")).expect("bias has a weight");
+                rng.uniform(v, 1.0 / (w.1.shape[1] as f32).sqrt());
             }
         }
     }

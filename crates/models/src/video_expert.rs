@@ -24,7 +24,7 @@ use wbwam_engine::rope::Rope;
 
 use crate::conditioning::{Gelu, HeadActs, HeadScratch, OutputHead, Projection, ProjectionActs, SinusoidPrecision, TimestepActs, TimestepEmbedding};
 use crate::dit::{backward_blocks, forward_blocks, BlockActs, BlockContext, BlockDims, BlockNames, BlockScratch, DitBlock};
-use crate::init::InitRng;
+use crate::init::{InitRng, ParamScope};
 use crate::ModelsError;
 
 /// Sizes of a Video Expert (Wan2.2's constructor arguments).
@@ -157,6 +157,8 @@ pub struct VideoExpert {
     /// The DiT blocks.
     pub blocks: Vec<DitBlock>,
     head: OutputHead,
+    /// The tensors this expert registered.
+    pub scope: ParamScope,
 }
 
 /// Saved activations of a forward pass.
@@ -197,6 +199,7 @@ impl VideoExpert {
     /// Registers every tensor under Wan2.2's `state_dict` names and shapes.
     pub fn new(config: VideoExpertConfig, store: &mut ParamStore) -> Result<VideoExpert, ModelsError> {
         config.validate()?;
+        let scope = ParamScope::open(store);
         let c = &config;
         let d = c.dim;
         let [pt, ph, pw] = c.patch;
@@ -211,7 +214,8 @@ impl VideoExpert {
         let time = TimestepEmbedding::new(store, d, c.freq_dim, 1000.0, SinusoidPrecision::F64);
         let blocks = (0..c.depth).map(|i| DitBlock::new(store, &format!("blocks.{i}"), c.block_dims(), BlockNames::WAN)).collect();
         let head = OutputHead::new(store, "head.modulation", &[1, 2, d], "head.head", d, c.patch_cells() * c.out_channels, c.eps);
-        Ok(VideoExpert { config, patch_embedding, text_embedding, time, blocks, head })
+        let scope = scope.close(store);
+        Ok(VideoExpert { config, patch_embedding, text_embedding, time, blocks, head, scope })
     }
 
     /// Wan2.2's initialization (`init_weights`): Xavier-uniform weights and zero biases, the
@@ -220,16 +224,15 @@ impl VideoExpert {
     pub fn init(&self, store: &mut ParamStore, seed: u64) {
         let mut rng = InitRng::new(seed);
         let d = self.config.dim as f32;
-        for i in 0..store.entries().len() {
-            let e = store.entries()[i].clone();
-            let v = store.get_mut(store.id(&e.name).expect("registered"));
-            if e.name.ends_with("modulation") {
+        for (name, e) in self.scope.entries(store) {
+            let v = &mut store.data[e.offset..e.offset + e.len];
+            if name.ends_with("modulation") {
                 rng.normal(v, 1.0 / d.sqrt());
-            } else if e.name.contains("norm") {
-                v.fill(if e.name.ends_with(".weight") { 1.0 } else { 0.0 });
-            } else if e.name == "head.head.weight" || e.name.ends_with(".bias") {
+            } else if name.contains("norm") {
+                v.fill(if name.ends_with(".weight") { 1.0 } else { 0.0 });
+            } else if name == "head.head.weight" || name.ends_with(".bias") {
                 v.fill(0.0);
-            } else if e.name.starts_with("text_embedding") || e.name.starts_with("time_embedding") {
+            } else if name.starts_with("text_embedding") || name.starts_with("time_embedding") {
                 rng.normal(v, 0.02);
             } else {
                 let fan_out = e.shape[0];
