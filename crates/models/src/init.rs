@@ -79,3 +79,26 @@ impl ParamScope {
         &self.prefix
     }
 }
+
+/// PyTorch's default initialization of a scope: Linear U(+-1/sqrt(fan_in)) (bias with its
+/// weight's fan-in), embeddings (`*_emb`) N(0, 0.02^2), modulation tables N(0, 1/D), norm
+/// weights 1 and biases 0. Draws in registration order, so a seed gives one model.
+pub fn torch_defaults(store: &mut wbwam_engine::params::ParamStore, scope: &ParamScope, dim: usize, seed: u64) {
+    let mut rng = InitRng::new(seed);
+    let entries = scope.entries(store);
+    for (name, e) in &entries {
+        let v = &mut store.data[e.offset..e.offset + e.len];
+        if name.ends_with("modulation") {
+            rng.normal(v, 1.0 / (dim as f32).sqrt());
+        } else if name.ends_with("_emb") {
+            rng.normal(v, 0.02);
+        } else if name.contains("norm") {
+            v.fill(if name.ends_with(".weight") { 1.0 } else { 0.0 });
+        } else if name.ends_with(".weight") {
+            rng.uniform(v, 1.0 / (e.shape[1] as f32).sqrt());
+        } else {
+            let w = entries.iter().find(|(n, _)| *n == name.replace(".bias", ".weight")).expect("a bias has a weight");
+            rng.uniform(v, 1.0 / (w.1.shape[1] as f32).sqrt());
+        }
+    }
+}

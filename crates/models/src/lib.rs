@@ -8,6 +8,7 @@
 //! - [`bench`]: train-step and sampling benchmarks on the PyTorch reference's protocol.
 //! - [`init`]: seeded initialization matching PyTorch's defaults.
 
+pub mod action_expert;
 pub mod adapter;
 pub mod bench;
 pub mod conditioning;

@@ -22,7 +22,7 @@ use wbwam_engine::rope::Rope;
 
 use crate::conditioning::{Gelu, HeadActs, HeadScratch, OutputHead, Projection, ProjectionActs, SinusoidPrecision, TimestepActs, TimestepEmbedding};
 use crate::dit::{backward_blocks, forward_blocks, BlockActs, BlockContext, BlockDims, BlockNames, BlockScratch, DitBlock};
-use crate::init::{InitRng, ParamScope};
+use crate::init::{torch_defaults, ParamScope};
 
 /// Sizes and constants of a Motion Expert.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -231,25 +231,7 @@ impl MotionExpert {
     /// PyTorch's default initialization: Linear U(+-1/sqrt(fan_in)), embeddings N(0, 0.02^2),
     /// modulation tables N(0, 1/D), norm weights 1 and biases 0.
     pub fn init(&self, store: &mut ParamStore, seed: u64) {
-        let mut rng = InitRng::new(seed);
-        let d = self.config.dim;
-        let entries = self.scope.entries(store);
-        for (name, e) in &entries {
-            let v = &mut store.data[e.offset..e.offset + e.len];
-            if name.ends_with("modulation") {
-                rng.normal(v, 1.0 / (d as f32).sqrt());
-            } else if name == "pos_emb" || name == "type_emb" {
-                rng.normal(v, 0.02);
-            } else if name.contains("norm") {
-                v.fill(if name.ends_with(".weight") { 1.0 } else { 0.0 });
-            } else if name.ends_with(".weight") {
-                rng.uniform(v, 1.0 / (e.shape[1] as f32).sqrt());
-            } else {
-                // A Linear bias: same bound as its weight's fan-in.
-                let w = entries.iter().find(|(n, _)| *n == name.replace(".bias", ".weight")).expect("bias has a weight");
-                rng.uniform(v, 1.0 / (w.1.shape[1] as f32).sqrt());
-            }
-        }
+        torch_defaults(store, &self.scope, self.config.dim, seed);
     }
 
     fn ensure_acts(&self, a: &mut MotionActs, batch: usize, text_len: usize) {
@@ -296,6 +278,15 @@ impl MotionExpert {
 
     /// Forward pass after [`Self::encode_text`]; the velocity is [`MotionActs::velocity`].
     pub fn forward(&self, p: ParamValues<'_>, x: &MotionInputs<'_>, a: &mut MotionActs) {
+        self.embed(p, x, a);
+        let mut blocks = std::mem::take(&mut a.blocks);
+        forward_blocks(&self.blocks, p, &self.block_context(a), &a.tokens, &a.time.e0, &mut blocks);
+        a.blocks = blocks;
+        self.head_forward(p, a);
+    }
+
+    /// The tokens `a.tokens (B * tokens, D)` and the timestep rows `a.time` of the inputs.
+    pub(crate) fn embed(&self, p: ParamValues<'_>, x: &MotionInputs<'_>, a: &mut MotionActs) {
         let c = &self.config;
         let (b, t, d, m, h) = (x.batch, c.tokens(), c.dim, c.motion_dim, c.history);
         assert_eq!(a.batch, b, "encode_text was called for another batch size");
@@ -305,7 +296,6 @@ impl MotionExpert {
             rows[..h * m].copy_from_slice(&x.history[s * h * m..(s + 1) * h * m]);
             rows[h * m..].copy_from_slice(&x.noisy_future[s * c.future * m..(s + 1) * c.future * m]);
         }
-        // Tokens.
         self.frame_proj.forward(p, &a.frames, n, &mut a.frame_proj);
         a.tokens.copy_from_slice(&a.frame_proj.out);
         let (pos, typ) = (p.get(self.pos_emb), p.get(self.type_emb));
@@ -319,12 +309,14 @@ impl MotionExpert {
         // Timestep conditioning: row 2s is t = 0 (history), row 2s + 1 is sigma_s (future).
         let times: Vec<f32> = x.sigma.iter().flat_map(|&s| [0.0, s]).collect();
         self.time.forward(p, &times, &mut a.time);
-        let mut blocks = std::mem::take(&mut a.blocks);
-        forward_blocks(&self.blocks, p, &self.block_context(a), &a.tokens, &a.time.e0, &mut blocks);
-        a.blocks = blocks;
-        // Output head on the future tokens; every future token carries e[s, future].
+    }
+
+    /// The output head on the last block's future tokens; every future token carries e[s, future].
+    pub(crate) fn head_forward(&self, p: ParamValues<'_>, a: &mut MotionActs) {
+        let c = &self.config;
+        let (t, d, h) = (c.tokens(), c.dim, c.history);
         let last = &a.blocks[c.depth - 1].x_out;
-        for s in 0..b {
+        for s in 0..a.batch {
             a.head_x[s * c.future * d..(s + 1) * c.future * d].copy_from_slice(&last[(s * t + h) * d..(s + 1) * t * d]);
             a.head_e[s * d..(s + 1) * d].copy_from_slice(&a.time.e[(2 * s + 1) * d..(2 * s + 2) * d]);
         }
@@ -333,32 +325,40 @@ impl MotionExpert {
 
     /// Backward from `d_velocity (B, future, 63)`, accumulating into the store's gradients.
     pub fn backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, a: &MotionActs, d_velocity: &[f32], s: &mut MotionScratch) {
+        self.head_backward(p, g, a, d_velocity, s);
+        backward_blocks(&self.blocks, p, g, &self.block_context(a), &a.blocks, &mut s.dx, &mut s.dctx, &mut s.d_e0, &mut s.block);
+        self.embed_backward(p, g, a, s);
+    }
+
+    /// The head's backward: zeroes the scratch, then `s.dx` = d(last block output), `s.d_e` its
+    /// part of d(e).
+    pub(crate) fn head_backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, a: &MotionActs, d_velocity: &[f32], s: &mut MotionScratch) {
         let c = &self.config;
         let (b, t, d, h, f) = (a.batch, c.tokens(), c.dim, c.history, c.future);
-        let n = b * t;
         let resize = |v: &mut Vec<f32>, len: usize| {
             v.clear();
             v.resize(len, 0.0);
         };
-        resize(&mut s.dx, n * d);
+        resize(&mut s.dx, b * t * d);
         resize(&mut s.dctx, b * a.text_len * d);
         resize(&mut s.d_e, 2 * b * d);
         resize(&mut s.d_e0, 2 * b * 6 * d);
         resize(&mut s.d_head_x, b * f * d);
         resize(&mut s.d_head_e, b * d);
-
-        // Head.
         self.head.backward(p, g, &a.head_segments, &a.head, d_velocity, &mut s.d_head_x, &mut s.d_head_e, &mut s.head);
         for sm in 0..b {
             s.dx[(sm * t + h) * d..(sm + 1) * t * d].copy_from_slice(&s.d_head_x[sm * f * d..(sm + 1) * f * d]);
             s.d_e[(2 * sm + 1) * d..(2 * sm + 2) * d].copy_from_slice(&s.d_head_e[sm * d..(sm + 1) * d]);
         }
-        backward_blocks(&self.blocks, p, g, &self.block_context(a), &a.blocks, &mut s.dx, &mut s.dctx, &mut s.d_e0, &mut s.block);
+    }
+
+    /// From `s.dx` = d(tokens), `s.d_e`, `s.d_e0` and `s.dctx` to the embeddings' parameters.
+    pub(crate) fn embed_backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, a: &MotionActs, s: &mut MotionScratch) {
+        let c = &self.config;
+        let (t, d, h) = (c.tokens(), c.dim, c.history);
         self.time.backward(p, g, &a.time, &mut s.d_e, &s.d_e0, &mut s.small);
         // The text encoder is frozen: no gradient into the token embeddings.
         self.text_proj.backward(p, g, &a.text, &s.dctx, None, &mut s.wide);
-
-        // Embeddings and frame projection.
         let dpos = g.get(self.pos_emb);
         for (r, row) in s.dx.chunks_exact(d).enumerate() {
             let tok = r % t;

@@ -144,6 +144,9 @@ pub struct VideoInputs<'a> {
     /// Flow time per latent frame `(B, F)`, sigma = 1 is noise ([`crate::flow`]); the
     /// conditioning frame has 0.
     pub sigma: &'a [f32],
+    /// The latent frame index of `latents`' first frame, for the RoPE (a stream of future
+    /// frames starts after the current one).
+    pub first_frame: usize,
 }
 
 /// The Video Expert's parameters (handles into a [`ParamStore`]).
@@ -164,16 +167,16 @@ pub struct VideoExpert {
 /// Saved activations of a forward pass.
 #[derive(Clone, Debug, Default)]
 pub struct VideoActs {
-    batch: usize,
+    pub(crate) batch: usize,
     tokens_per_frame: usize,
     segments: Segments,
     rope: Option<Rope>,
     patches: Vec<f32>,
-    tokens: Vec<f32>,
-    time: TimestepActs,
+    pub(crate) tokens: Vec<f32>,
+    pub(crate) time: TimestepActs,
     text: ProjectionActs,
     mask: Vec<bool>,
-    blocks: Vec<BlockActs>,
+    pub(crate) blocks: Vec<BlockActs>,
     head: HeadActs,
     /// Output `(B, C_out, F, H, W)`: the flow velocity of every latent cell.
     pub out: Vec<f32>,
@@ -182,13 +185,13 @@ pub struct VideoActs {
 /// Gradient buffers of the backward pass.
 #[derive(Clone, Debug, Default)]
 pub struct VideoScratch {
-    block: BlockScratch,
+    pub(crate) block: BlockScratch,
     head: HeadScratch,
     d_head_out: Vec<f32>,
-    dx: Vec<f32>,
-    dctx: Vec<f32>,
+    pub(crate) dx: Vec<f32>,
+    pub(crate) dctx: Vec<f32>,
     d_e: Vec<f32>,
-    d_e0: Vec<f32>,
+    pub(crate) d_e0: Vec<f32>,
     d_patches: Vec<f32>,
     small: Vec<f32>,
     /// d(latents) `(B, C_in, F, H, W)` of the last backward.
@@ -317,7 +320,7 @@ impl VideoExpert {
         }
     }
 
-    fn block_context<'a>(&self, a: &'a VideoActs) -> BlockContext<'a> {
+    pub(crate) fn block_context<'a>(&self, a: &'a VideoActs) -> BlockContext<'a> {
         BlockContext {
             batch: a.batch,
             tokens: a.tokens.len() / (a.batch * self.config.dim),
@@ -344,61 +347,88 @@ impl VideoExpert {
 
     /// Forward pass after [`Self::encode_text`]; the output lands in `a.out`.
     pub fn forward(&self, p: ParamValues<'_>, x: &VideoInputs<'_>, a: &mut VideoActs) {
+        self.embed(p, x, a);
+        let mut blocks = std::mem::take(&mut a.blocks);
+        forward_blocks(&self.blocks, p, &self.block_context(a), &a.tokens, &a.time.e0, &mut blocks);
+        a.blocks = blocks;
+        self.head_forward(p, x.grid, a);
+    }
+
+    /// Tokens (patches through `patch_embedding`), segments (one per latent frame), RoPE and
+    /// timestep rows of the inputs.
+    pub(crate) fn embed(&self, p: ParamValues<'_>, x: &VideoInputs<'_>, a: &mut VideoActs) {
         let c = &self.config;
         let (b, d, g) = (x.batch, c.dim, x.grid);
         assert_eq!(a.batch, b, "encode_text was called for another batch size");
         assert_eq!(x.sigma.len(), b * g.frames, "one flow time per (sample, latent frame)");
         let tokens = self.tokens(g);
-        let per_frame = tokens / (g.frames / c.patch[0]);
+        let frames = g.frames / c.patch[0];
+        let per_frame = tokens / frames;
         a.tokens_per_frame = per_frame;
-        a.segments = Segments((0..b * (g.frames / c.patch[0])).map(|s| s * per_frame..(s + 1) * per_frame).collect());
-        a.rope = Some(Rope::grid_3d(0..g.frames / c.patch[0], g.height / c.patch[1], g.width / c.patch[2], c.head_dim, c.rope_theta));
+        a.segments = Segments((0..b * frames).map(|s| s * per_frame..(s + 1) * per_frame).collect());
+        let first = x.first_frame / c.patch[0];
+        a.rope = Some(Rope::grid_3d(first..first + frames, g.height / c.patch[1], g.width / c.patch[2], c.head_dim, c.rope_theta));
         a.patches.resize(b * tokens * c.in_channels * c.patch_cells(), 0.0);
         a.tokens.resize(b * tokens * d, 0.0);
         let mut latents = x.latents.to_vec();
         self.patchify(b, g, c.in_channels, &mut latents, &mut a.patches, false);
         self.patch_embedding.forward(p, &a.patches, b * tokens, &mut a.tokens);
-        // One timestep row per (sample, latent frame), in segment order.
-        let sigma: Vec<f32> = if c.patch[0] == 1 { x.sigma.to_vec() } else { x.sigma.chunks(c.patch[0]).map(|s| s[0]).collect() };
+        // One timestep row per (sample, latent token frame), in segment order.
+        let sigma: Vec<f32> = x.sigma.chunks(c.patch[0]).map(|s| s[0]).collect();
         self.time.forward(p, &sigma, &mut a.time);
-        let mut blocks = std::mem::take(&mut a.blocks);
-        forward_blocks(&self.blocks, p, &self.block_context(a), &a.tokens, &a.time.e0, &mut blocks);
-        a.blocks = blocks;
+    }
+
+    /// The output head on the last block's tokens, into `a.out (B, C_out, F, H, W)`.
+    pub(crate) fn head_forward(&self, p: ParamValues<'_>, grid: LatentGrid, a: &mut VideoActs) {
+        let c = &self.config;
         let last = &a.blocks[c.depth - 1].x_out;
         self.head.forward(p, last, &a.segments, &a.time.e, &mut a.head);
-        a.out.resize(b * c.out_channels * g.frames * g.height * g.width, 0.0);
+        a.out.resize(a.batch * c.out_channels * grid.frames * grid.height * grid.width, 0.0);
         let mut rows = std::mem::take(&mut a.head.out);
-        self.unpatchify(b, g, &mut rows, &mut a.out, false);
+        self.unpatchify(a.batch, grid, &mut rows, &mut a.out, false);
         a.head.out = rows;
     }
 
     /// Backward from `d_out (B, C_out, F, H, W)`; accumulates the parameter gradients and
     /// writes `s.d_latents`.
     pub fn backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, x: &VideoInputs<'_>, a: &VideoActs, d_out: &[f32], s: &mut VideoScratch) {
-        let c = &self.config;
-        let (b, d, grid) = (x.batch, c.dim, x.grid);
-        let tokens = self.tokens(grid);
-        let n = b * tokens;
+        self.head_backward(p, g, x.grid, a, d_out, s);
+        backward_blocks(&self.blocks, p, g, &self.block_context(a), &a.blocks, &mut s.dx, &mut s.dctx, &mut s.d_e0, &mut s.block);
+        self.embed_backward(p, g, x.grid, a, s);
+    }
+
+    /// Zeroes the scratch for `a`'s sizes (a stream without a head starts here).
+    pub(crate) fn zero_scratch(&self, a: &VideoActs, s: &mut VideoScratch) {
         let resize = |v: &mut Vec<f32>, len: usize| {
             v.clear();
             v.resize(len, 0.0);
         };
         resize(&mut s.d_head_out, a.head.out.len());
-        resize(&mut s.dx, n * d);
+        resize(&mut s.dx, a.tokens.len());
         resize(&mut s.dctx, a.text.out.len());
         resize(&mut s.d_e, a.time.e.len());
         resize(&mut s.d_e0, a.time.e0.len());
         resize(&mut s.d_patches, a.patches.len());
-        resize(&mut s.d_latents, x.latents.len());
+    }
+
+    /// The head's backward: zeroes the scratch, then `s.dx` = d(last block output).
+    pub(crate) fn head_backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, grid: LatentGrid, a: &VideoActs, d_out: &[f32], s: &mut VideoScratch) {
+        self.zero_scratch(a, s);
         let mut d_out = d_out.to_vec();
-        self.unpatchify(b, grid, &mut s.d_head_out, &mut d_out, true);
+        self.unpatchify(a.batch, grid, &mut s.d_head_out, &mut d_out, true);
         self.head.backward(p, g, &a.segments, &a.head, &s.d_head_out, &mut s.dx, &mut s.d_e, &mut s.head);
-        backward_blocks(&self.blocks, p, g, &self.block_context(a), &a.blocks, &mut s.dx, &mut s.dctx, &mut s.d_e0, &mut s.block);
+    }
+
+    /// From `s.dx` = d(tokens), `s.d_e`, `s.d_e0`, `s.dctx` to the parameters, and `s.d_latents`.
+    pub(crate) fn embed_backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, grid: LatentGrid, a: &VideoActs, s: &mut VideoScratch) {
+        let c = &self.config;
         self.time.backward(p, g, &a.time, &mut s.d_e, &s.d_e0, &mut s.small);
         self.text_embedding.backward(p, g, &a.text, &s.dctx, None, &mut s.small);
-        self.patch_embedding.backward(p, g, &a.patches, n, &s.dx, Some(&mut s.d_patches), false);
+        self.patch_embedding.backward(p, g, &a.patches, a.tokens.len() / c.dim, &s.dx, Some(&mut s.d_patches), false);
+        s.d_latents.clear();
+        s.d_latents.resize(a.batch * c.in_channels * grid.frames * grid.height * grid.width, 0.0);
         let mut d_patches = std::mem::take(&mut s.d_patches);
-        self.patchify(b, grid, c.in_channels, &mut s.d_latents, &mut d_patches, true);
+        self.patchify(a.batch, grid, c.in_channels, &mut s.d_latents, &mut d_patches, true);
         s.d_patches = d_patches;
     }
 }

@@ -58,7 +58,7 @@ fn forward_and_gradients_match_wan() {
     // Per-token t (times 1000) -> one flow time per latent frame.
     let sigma: Vec<f32> = (0..batch * grid.frames).map(|i| t[(i / 3) * 12 + (i % 3) * per_frame] / 1000.0).collect();
     assert_eq!(&sigma[..3], &[0.0, 0.9, 0.9]);
-    let inputs = VideoInputs { batch, grid, latents: &x, sigma: &sigma };
+    let inputs = VideoInputs { batch, grid, latents: &x, sigma: &sigma, first_frame: 0 };
     let mut acts = VideoActs::default();
     model.encode_text(store.values(), &tensor(&st, "input.context"), batch, &mut acts);
     model.forward(store.values(), &inputs, &mut acts);
