@@ -263,7 +263,8 @@ mod tests {
         let (q, k, v) = (lcg(2 * 7 * 8, 11), lcg(2 * 7 * 8, 12), lcg(2 * 7 * 8, 13));
         let per_sample: Vec<bool> = (0..14).map(|i| i != 3 && i < 12).collect();
         let (groups, group_allowed) = group_mask();
-        let cases: [(KeyMask<'_>, Box<dyn Fn(usize, usize, usize) -> bool>); 3] = [
+        type Allowed<'a> = Box<dyn Fn(usize, usize, usize) -> bool + 'a>;
+        let cases: [(KeyMask<'_>, Allowed<'_>); 3] = [
             (KeyMask::All, Box::new(|_, _, _| true)),
             (KeyMask::PerSample(&per_sample), Box::new(|b, _, j| per_sample[b * 7 + j])),
             (KeyMask::PerQuery(&groups), Box::new(group_allowed)),

@@ -31,6 +31,12 @@ pub fn euler_grid(steps: usize) -> Vec<f32> {
     (0..=steps).map(|i| 1.0 - i as f32 / steps as f32).collect()
 }
 
+/// The Euler grid on shifted time: `shift_time(1 - i / steps, k)`, from 1 down to 0 (`k = 1`
+/// is [`euler_grid`]).
+pub fn shifted_euler_grid(steps: usize, k: f32) -> Vec<f32> {
+    euler_grid(steps).into_iter().map(|u| shift_time(u, k)).collect()
+}
+
 /// Integrates `dx/dsigma = velocity(x, sigma)` from sigma = 1 to sigma = 0 in `steps` Euler steps,
 /// in place: `x <- x + (sigma_{i+1} - sigma_i) v(x, sigma_i)`. `x` holds the starting noise on entry.
 pub fn sample_euler(x: &mut [f32], steps: usize, mut velocity: impl FnMut(&[f32], f32, &mut [f32])) {

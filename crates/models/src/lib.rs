@@ -18,6 +18,7 @@ pub mod init;
 pub mod mot;
 pub mod motion_expert;
 pub mod video_expert;
+pub mod wam;
 
 /// Errors of the models crate.
 #[derive(Debug, thiserror::Error)]

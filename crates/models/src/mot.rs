@@ -167,6 +167,71 @@ pub fn joint_backward(p: ParamValues<'_>, g: &mut Grads<'_>, streams: &mut [Stre
     }
 }
 
+/// One stream through every joint layer: its expert's blocks and what they read besides the
+/// tokens.
+pub struct StreamLayers<'a> {
+    /// The expert's blocks, one per joint layer.
+    pub blocks: &'a [DitBlock],
+    /// Batch, tokens, segments, text context and RoPE of the stream.
+    pub context: BlockContext<'a>,
+    /// The token embedding `(batch * tokens, D)`, the first layer's input.
+    pub x0: &'a [f32],
+    /// The timestep projection `(segments, 6, D)`, added to each block's modulation table.
+    pub e0: &'a [f32],
+}
+
+/// What a stream's backward through the joint layers writes.
+#[derive(Clone, Debug, Default)]
+pub struct StreamGrads {
+    /// d(last layer's output) on entry, d(x0) on return.
+    pub dx: Vec<f32>,
+    /// `+= d(text context)`.
+    pub dctx: Vec<f32>,
+    /// `+= d(e0)`.
+    pub d_e0: Vec<f32>,
+    /// The stream's block scratch.
+    pub scratch: BlockScratch,
+}
+
+/// Runs every joint layer: layer `l` joins block `l` of every stream. `acts[s][l]` are stream
+/// `s`'s activations at layer `l` (their `cross_kv` set); `cached[c] = (per-layer activations,
+/// tokens)` of a stream computed earlier, whose keys and values are read at each layer.
+pub fn joint_layers_forward(p: ParamValues<'_>, streams: &[StreamLayers<'_>], acts: &mut [Vec<BlockActs>], cached: &[(&[BlockActs], usize)], mask: &[bool], joint: &mut Vec<JointActs>) {
+    let depth = streams[0].blocks.len();
+    assert!(streams.iter().all(|s| s.blocks.len() == depth), "every expert has one block per joint layer");
+    joint.resize(depth, JointActs::default());
+    for l in 0..depth {
+        let mut steps = Vec::with_capacity(streams.len());
+        for (s, a) in streams.iter().zip(acts.iter_mut()) {
+            let (prev, rest) = a.split_at_mut(l);
+            let x_in = prev.last().map_or(s.x0, |b| &b.x_out);
+            let block = &s.blocks[l];
+            rest[0].modulation.from_table(p.get(block.modulation), s.e0, block.dims.dim);
+            steps.push(StreamForward { block, context: &s.context, x_in, acts: &mut rest[0] });
+        }
+        let cached_l: Vec<CachedStream<'_>> = cached.iter().map(|(c, tokens)| CachedStream { kv: &c[l].self_kv, tokens: *tokens }).collect();
+        joint_forward(p, &mut steps, &cached_l, mask, &mut joint[l]);
+    }
+}
+
+/// The backward of [`joint_layers_forward`] (no cached streams), last layer first.
+pub fn joint_layers_backward(p: ParamValues<'_>, g: &mut Grads<'_>, streams: &[StreamLayers<'_>], acts: &[&[BlockActs]], joint: &[JointActs], grads: &mut [StreamGrads], scratch: &mut JointScratch) {
+    for l in (0..joint.len()).rev() {
+        let mut steps: Vec<StreamBackward<'_>> = streams
+            .iter()
+            .zip(acts)
+            .zip(grads.iter_mut())
+            .map(|((s, a), gr)| StreamBackward { block: &s.blocks[l], context: &s.context, acts: &a[l], dx: &mut gr.dx, dctx: &mut gr.dctx, scratch: &mut gr.scratch })
+            .collect();
+        joint_backward(p, g, &mut steps, &joint[l], scratch);
+        drop(steps);
+        for (s, gr) in streams.iter().zip(grads.iter_mut()) {
+            let block = &s.blocks[l];
+            gr.scratch.d_modulation.to_table_grad(g.get(block.modulation), &mut gr.d_e0, block.dims.dim);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use wbwam_engine::attention::block_mask;

@@ -168,7 +168,7 @@ pub struct MotionExpert {
 /// Saved activations of a forward pass, allocated once per (batch, text length).
 #[derive(Clone, Debug, Default)]
 pub struct MotionActs {
-    batch: usize,
+    pub(crate) batch: usize,
     text_len: usize,
     /// Per sample: the history rows, then the future rows (one timestep each).
     segments: Segments,
@@ -176,12 +176,12 @@ pub struct MotionActs {
     frames: Vec<f32>,
     frame_proj: ProjectionActs,
     /// Token embedding `(B * tokens, D)`, the first block's input.
-    tokens: Vec<f32>,
+    pub(crate) tokens: Vec<f32>,
     /// Rows `2s` (t = 0, history) and `2s + 1` (sigma_s, future).
-    time: TimestepActs,
+    pub(crate) time: TimestepActs,
     text: ProjectionActs,
     mask: Vec<bool>,
-    blocks: Vec<BlockActs>,
+    pub(crate) blocks: Vec<BlockActs>,
     head_x: Vec<f32>,
     head_e: Vec<f32>,
     head: HeadActs,
@@ -197,12 +197,12 @@ impl MotionActs {
 /// Gradient buffers reused across backward passes.
 #[derive(Clone, Debug, Default)]
 pub struct MotionScratch {
-    block: BlockScratch,
+    pub(crate) block: BlockScratch,
     head: HeadScratch,
-    dx: Vec<f32>,
-    dctx: Vec<f32>,
+    pub(crate) dx: Vec<f32>,
+    pub(crate) dctx: Vec<f32>,
     d_e: Vec<f32>,
-    d_e0: Vec<f32>,
+    pub(crate) d_e0: Vec<f32>,
     d_head_x: Vec<f32>,
     d_head_e: Vec<f32>,
     small: Vec<f32>,
@@ -256,7 +256,7 @@ impl MotionExpert {
         };
     }
 
-    fn block_context<'a>(&'a self, a: &'a MotionActs) -> BlockContext<'a> {
+    pub(crate) fn block_context<'a>(&'a self, a: &'a MotionActs) -> BlockContext<'a> {
         BlockContext { batch: a.batch, tokens: self.config.tokens(), segments: &a.segments, ctx: &a.text.out, ctx_tokens: a.text_len, ctx_mask: &a.mask, rope: &self.rope }
     }
 

@@ -94,7 +94,7 @@ impl VideoExpertConfig {
         if self.heads * self.head_dim != self.dim {
             return bad("dim", format!("Wan2.2's q is Linear(dim, dim): dim {} must be heads x head_dim = {} x {}", self.dim, self.heads, self.head_dim));
         }
-        if self.head_dim % 2 != 0 || self.head_dim / 2 < 3 {
+        if !self.head_dim.is_multiple_of(2) || self.head_dim / 2 < 3 {
             return bad("head_dim", format!("the 3-D RoPE needs an even head_dim of at least 6, not {}", self.head_dim));
         }
         if self.patch.contains(&0) {
