@@ -19,7 +19,8 @@ pub struct RetargetArgs {
     /// A motion file the motion library reads (BVH of any rig, SMPL-X .npz, canonical .npz), or a
     /// folder of them (retargeted in parallel).
     pub input: PathBuf,
-    /// Robot (built in: g1 = Unitree G1 29-DoF on GMR's IK model, with GMR's smplx_to_g1.json).
+    /// Robot (built in: g1 = Unitree G1 29-DoF on GMR's IK model, with smplx_to_g1.hip-yaw.json:
+    /// GMR's smplx_to_g1.json with the hip tasks on hip_yaw_link).
     #[arg(long, default_value = "g1")]
     pub robot: String,
     /// Output: a `.csv` (Unitree layout; `.csv.gz` gzipped) or `.npz` file, or a folder for a folder input.
@@ -37,11 +38,12 @@ pub struct RetargetArgs {
     #[arg(long)]
     pub reference: Option<PathBuf>,
     /// The optional native cross-check: GMR's LAFAN1 configuration (`bvh_lafan1_to_g1.json`) on
-    /// the BVH's own skeleton (cm, Y up) instead of the canonical path with `smplx_to_g1.json`.
+    /// the BVH's own skeleton (cm, Y up) instead of the canonical path with `smplx_to_g1.hip-yaw.json`.
     #[arg(long)]
     pub native: bool,
     /// A GMR IK configuration (JSON, GMR's format) instead of the built-in one: body names of the
-    /// canonical skeleton (SMPL-X) for the canonical path, of the BVH for `--native`.
+    /// canonical skeleton (SMPL-X) for the canonical path, of the BVH for `--native`. GMR's own
+    /// SMPL-X config: `assets/robots/gmr/smplx_to_g1.json`.
     #[arg(long, value_name = "JSON")]
     pub ik_config: Option<PathBuf>,
     /// Solve each frame from the previous one only, as GMR does (by default a fresh start from the

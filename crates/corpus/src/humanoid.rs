@@ -96,7 +96,7 @@ enum Reader {
 /// A humanoid source ready to load files: its robot's IK configuration (for the root pose), reader
 /// and adapter.
 pub struct HumanoidSource {
-    /// GMR's SMPL-X configuration of the robot: its pelvis offset defines the canonical root.
+    /// The robot's SMPL-X IK configuration: its pelvis offset defines the canonical root.
     smplx_config: IkConfig,
     reader: Reader,
     adapter: Arc<dyn JointStateAdapter>,

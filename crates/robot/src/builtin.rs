@@ -1,8 +1,9 @@
 //! Robots built into the binary, so `--robot g1` works on a fresh machine without `../shared`.
 //!
 //! The files under `assets/robots/` are byte copies of the upstream files (Unitree's BSD-3-Clause
-//! models and GMR's MIT IK configs; licenses beside them). Meshes are not shipped: kinematics needs
-//! only the bodies and joints.
+//! models and GMR's MIT IK configs; licenses beside them), except `gmr/smplx_to_g1.hip-yaw.json`, ours:
+//! GMR's `smplx_to_g1.json` with its four hip tasks on `hip_yaw_link`. Meshes are not shipped:
+//! kinematics needs only the bodies and joints.
 
 use std::path::Path;
 
@@ -26,7 +27,9 @@ pub struct RobotSpec {
     pub name: String,
     /// The model IK runs on.
     pub model: RobotModel,
-    /// GMR's SMPL-X (canonical skeleton) configuration.
+    /// The canonical path's IK configuration (GMR's format, SMPL-X body names of the canonical
+    /// skeleton). For the G1 `smplx_to_g1.hip-yaw.json`: GMR's `smplx_to_g1.json` (still shipped,
+    /// selectable with `--ik-config`) with the four hip tasks on `hip_yaw_link`.
     pub smplx_config: IkConfig,
     /// GMR's LAFAN1 BVH configuration, when the robot has one.
     pub lafan1_config: Option<IkConfig>,
@@ -56,7 +59,9 @@ pub enum BuiltinError {
 const G1_IK_MODEL: &str = include_str!("../../../assets/robots/unitree_g1/g1_mocap_29dof.gmr.xml");
 const G1_URDF: &str = include_str!("../../../assets/robots/unitree_g1/g1_29dof_rev_1_0.urdf");
 const G1_HW_MJCF: &str = include_str!("../../../assets/robots/unitree_g1/g1_29dof_rev_1_0.xml");
-const G1_SMPLX: &str = include_str!("../../../assets/robots/gmr/smplx_to_g1.json");
+/// The G1's default SMPL-X config: GMR's `smplx_to_g1.json` with the thighs tracked on `hip_yaw_link`
+/// (below the hip yaw joint, as GMR's LAFAN1 config tracks them), not `hip_roll_link`.
+const G1_SMPLX: &str = include_str!("../../../assets/robots/gmr/smplx_to_g1.hip-yaw.json");
 const G1_LAFAN1: &str = include_str!("../../../assets/robots/gmr/bvh_lafan1_to_g1.json");
 
 /// The names `model_by_name` knows, with what each is.
@@ -85,7 +90,8 @@ impl RobotSpec {
         }
     }
 
-    /// The Unitree G1 29-DoF as GMR retargets onto it.
+    /// The Unitree G1 29-DoF on GMR's IK model, with GMR's LAFAN1 config and our hip-yaw variant of
+    /// GMR's SMPL-X config.
     pub fn g1() -> Result<RobotSpec, BuiltinError> {
         let model = model_by_name("g1").expect("g1 is built in")?;
         let hw = model_by_name("g1-urdf").expect("g1-urdf is built in")?;
@@ -95,7 +101,7 @@ impl RobotSpec {
         Ok(RobotSpec {
             name: "g1".into(),
             model,
-            smplx_config: IkConfig::parse(G1_SMPLX, Path::new("assets/robots/gmr/smplx_to_g1.json"))?,
+            smplx_config: IkConfig::parse(G1_SMPLX, Path::new("assets/robots/gmr/smplx_to_g1.hip-yaw.json"))?,
             lafan1_config: Some(IkConfig::parse(G1_LAFAN1, Path::new("assets/robots/gmr/bvh_lafan1_to_g1.json"))?),
             hardware_limits,
             feet: vec![

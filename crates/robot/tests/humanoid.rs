@@ -19,6 +19,7 @@ use wbwam_motion::source::{BvhSource, MotionSource};
 use wbwam_motion::Quat;
 use wbwam_robot::agreement::{agreement, GroupAgreement};
 use wbwam_robot::builtin::RobotSpec;
+use wbwam_robot::gmr::IkConfig;
 use wbwam_robot::retarget::{human_from_bvh, human_from_canonical, LimitSet, RetargetOptions, Retargeted, Retargeter};
 use wbwam_robot::humanoid::{
     canonical_joint_name, read_joint_npz, read_unitree_csv, write_joint_npz, write_unitree_csv,
@@ -603,24 +604,32 @@ impl Slack {
 
 /// The native path with GMR's own settings (its IK ranges, warm start only) is GMR: it lands on the
 /// anchor within the anchor's rounding plus a little (measured within 0.07 degrees and 0.008). The
-/// canonical path (`smplx_to_g1.json` on the canonical skeleton, the default options) is guarded
-/// loosely around the anchor: it beats GMR in 9 of the 12 figures and trails by at most 0.93
-/// degrees and 0.021 (see the README for what limits it).
+/// canonical path (the default `smplx_to_g1.hip-yaw.json` on the canonical skeleton, the default
+/// options) is guarded around the anchor: it beats GMR in 10 of the 12 figures and trails by at most
+/// 0.55 degrees (walk4 waist) and 0.010 (dance1 legs). GMR's own `smplx_to_g1.json` on the same path
+/// (`--ik-config`) keeps its looser guard: 9 of 12, trailing by at most 0.93 degrees and 0.021.
 #[test]
 fn lafan1_pairs_retarget_like_gmr() {
     let Some(humanoid) = humanoid_dir() else { return };
     let spec = RobotSpec::g1().unwrap();
+    let gmr_smplx = IkConfig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/robots/gmr/smplx_to_g1.json")).unwrap();
+    assert_eq!(spec.smplx_config.stage1.iter().filter(|e| e.robot_body.ends_with("hip_yaw_link")).count(), 2, "the default is the hip-yaw config");
+    assert_eq!(gmr_smplx.stage1.iter().filter(|e| e.robot_body.ends_with("hip_roll_link")).count(), 2, "GMR's file tracks the hips on hip_roll_link");
     let gmr_settings = RetargetOptions { limits: LimitSet::IkModel, warm_start_only: true, ..Default::default() };
     let mut failures = Vec::new();
+    let mut default_beats = 0;
     for (clip, anchor) in GMR_ANCHOR {
         let bvh_path = humanoid.join(format!("lafan1_human_bvh/{clip}.bvh.gz"));
         let bvh = wbwam_motion::bvh::Bvh::read(&bvh_path).unwrap();
         let native = Retargeter::new(&spec, spec.lafan1_config.as_ref().unwrap(), gmr_settings).run(&human_from_bvh(&bvh, 0.01)).unwrap();
         let loaded = BvhSource { profile: RigProfile::by_name("lafan1"), fps_override: None }.load(&bvh_path, 30.0).unwrap();
-        let canonical = Retargeter::new(&spec, &spec.smplx_config, RetargetOptions::default()).run(&human_from_canonical(&loaded.motion)).unwrap();
+        let human = human_from_canonical(&loaded.motion);
+        let canonical = Retargeter::new(&spec, &spec.smplx_config, RetargetOptions::default()).run(&human).unwrap();
+        let canonical_gmr = Retargeter::new(&spec, &gmr_smplx, RetargetOptions::default()).run(&human).unwrap();
         let paths = [
             ("native, GMR's settings", &native, 0, Slack::BothWays(0.1, 0.01)),
-            ("canonical", &canonical, loaded.dropped_leading, Slack::WorseBy(1.0, 0.03)),
+            ("canonical", &canonical, loaded.dropped_leading, Slack::WorseBy(0.7, 0.02)),
+            ("canonical, smplx_to_g1", &canonical_gmr, loaded.dropped_leading, Slack::WorseBy(1.0, 0.03)),
         ];
         for (path, done, first, slack) in paths {
             assert_eq!(done.report.limit_violations, 0, "{clip} {path}");
@@ -630,8 +639,12 @@ fn lafan1_pairs_retarget_like_gmr() {
                 if !slack.holds(g, (abs, corr)) {
                     failures.push(format!("{clip} {path} {}: {:.2} / {:.3} against GMR's {abs} / {corr}", g.group, g.mean_abs_deg, g.correlation));
                 }
+                if path == "canonical" {
+                    default_beats += usize::from(g.mean_abs_deg < abs) + usize::from(g.correlation > corr);
+                }
             }
         }
     }
+    assert!(default_beats >= 10, "the default canonical path beats GMR in {default_beats} of the 12 figures, not 10");
     assert!(failures.is_empty(), "agreement with Unitree's retarget off:\n{}", failures.join("\n"));
 }

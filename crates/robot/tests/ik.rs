@@ -9,7 +9,7 @@ use wbwam_robot::ik::{rotation_error, FrameTask, IkOptions, IkSolver};
 use wbwam_robot::kinematics::{forward, Pose, RobotState};
 use wbwam_robot::retarget::{human_from_canonical, RetargetOptions, Retargeter};
 
-/// Every body GMR's SMPL-X table tracks, with both costs on, targeting its pose in `poses`.
+/// Every body the G1's SMPL-X table tracks, with both costs on, targeting its pose in `poses`.
 fn tasks_for(spec: &RobotSpec, poses: &[Pose]) -> Vec<FrameTask> {
     spec.smplx_config
         .stage1
