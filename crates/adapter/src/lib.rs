@@ -150,7 +150,7 @@ pub enum AdapterError {
     },
     /// `metrics.jsonl` could not be written.
     #[error(transparent)]
-    Metrics(#[from] wbwam_engine::run_log::MetricsError),
+    Metrics(#[from] wbwam_train::MetricsError),
     /// A robot motion file could not be read, or a human one retargeted.
     #[error(transparent)]
     Pipeline(#[from] wbwam_robot::pipeline::PipelineError),

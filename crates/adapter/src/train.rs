@@ -8,16 +8,13 @@
 //! reported through [`Event`]s (the CLI draws the progress bar from them).
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use serde::Serialize;
 use wbwam_corpus::split::Split;
 use wbwam_engine::optim::{clip_grad_norm, AdamW};
 use wbwam_engine::params::ParamStore;
-use wbwam_engine::run_log::MetricsLog;
 use wbwam_models::adapter::{Adapter, AdapterActs, AdapterConfig, AdapterScratch};
 use wbwam_models::flow::mse_with_grad;
-use wbwam_models::init::InitRng;
 use wbwam_motion::mpjre_degrees;
 use wbwam_motion::skeleton::POSE_DIM;
 
@@ -26,19 +23,14 @@ use crate::checkpoint::{AdapterCheckpoint, CheckpointConfig, CHECKPOINT_FORMAT, 
 use crate::normalize::Normalizer;
 use crate::pairs::{FrameRef, PairSet};
 use crate::{io_err, AdapterError, Result};
+use wbwam_train::{step_rng, LoopConfig, LoopEvent, MetricsLog, Schedule, StepFigures};
 
 pub use crate::train_config::TrainConfig;
 
 /// AdamW's moment decays (PyTorch's defaults).
 const BETAS: [f32; 2] = [0.9, 0.999];
 
-/// Learning rate of step `step` (0-based) of `steps`: `lr * (1 + cos(pi step / steps)) / 2`.
-pub fn cosine_lr(lr: f32, step: u64, steps: u64) -> f32 {
-    let phase = step as f64 / steps.max(1) as f64;
-    (lr as f64 * 0.5 * (1.0 + (std::f64::consts::PI * phase).cos())) as f32
-}
-
-pub use wbwam_engine::run_log::StepReport;
+pub use wbwam_train::StepReport;
 
 /// A held-out check (a line of `metrics.jsonl`).
 #[derive(Clone, Debug, Serialize)]
@@ -54,14 +46,7 @@ pub struct HeldoutReport {
 }
 
 /// What the loop reports as it goes.
-pub enum Event<'a> {
-    /// After every step.
-    Step(&'a StepReport),
-    /// After a held-out check.
-    Heldout(&'a HeldoutReport),
-    /// After the checkpoint was written.
-    Checkpoint(&'a Path),
-}
+pub type Event<'a> = LoopEvent<'a, HeldoutReport>;
 
 /// Figures of a finished run.
 #[derive(Clone, Debug, Serialize)]
@@ -114,11 +99,6 @@ pub fn checkpoint_dir(out: &Path) -> PathBuf {
     out.join("checkpoint")
 }
 
-/// A generator for step `step`'s draws, independent of every other step's.
-fn step_rng(seed: u64, step: u64) -> InitRng {
-    InitRng::new(seed ^ (step + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15))
-}
-
 /// The fixed held-out frames of the checks: raw joint states, raw poses and normalized poses.
 struct HeldoutSet {
     dof: Vec<f32>,
@@ -149,6 +129,90 @@ impl HeldoutSet {
     }
 }
 
+/// One G_e run in progress (the state [`wbwam_train::run`] drives).
+struct AdapterTrainer<'p> {
+    pairs: &'p PairSet,
+    config: TrainConfig,
+    train_frames: crate::pairs::FrameSet,
+    model: Adapter,
+    store: ParamStore,
+    opt: AdamW,
+    schedule: Schedule,
+    normalizer: Normalizer,
+    heldout: HeldoutSet,
+    step: u64,
+    x: Vec<f32>,
+    target: Vec<f32>,
+    dy: Vec<f32>,
+    acts: AdapterActs,
+    scratch: AdapterScratch,
+    last_check: Option<HeldoutReport>,
+}
+
+impl wbwam_train::Trainer for AdapterTrainer<'_> {
+    type Error = AdapterError;
+    type Heldout = HeldoutReport;
+
+    fn step(&self) -> u64 {
+        self.step
+    }
+
+    fn train_step(&mut self) -> Result<StepFigures> {
+        let (b, d) = (self.config.batch, self.pairs.d_e());
+        let n_train = self.train_frames.len().min(u32::MAX as usize) as u32;
+        let mut rng = step_rng(self.config.seed, self.step);
+        for i in 0..b {
+            let r = self.train_frames.get(rng.below(n_train) as usize);
+            self.x[i * d..(i + 1) * d].copy_from_slice(self.pairs.dof_frame(r));
+            self.target[i * POSE_DIM..(i + 1) * POSE_DIM].copy_from_slice(self.pairs.pose_frame(r));
+        }
+        self.normalizer.normalize_input(&mut self.x);
+        self.normalizer.normalize_output(&mut self.target);
+        self.model.forward(self.store.values(), &self.x, b, &mut self.acts);
+        let loss = mse_with_grad(&self.acts.y, &self.target, &mut self.dy);
+        if !loss.is_finite() {
+            return Err(AdapterError::NonFinite { step: self.step });
+        }
+        self.store.zero_grad();
+        {
+            let (p, mut g) = self.store.split();
+            self.model.backward(p, &mut g, &self.acts, &self.dy, &mut self.scratch);
+        }
+        let grad_norm = clip_grad_norm(&mut self.store.grad, self.config.clip);
+        let lr = self.schedule.at(self.step);
+        self.opt.update(&mut self.store.data, &self.store.grad, lr);
+        self.step += 1;
+        Ok(StepFigures { loss, lr, grad_norm, extra: Default::default() })
+    }
+
+    fn heldout(&mut self) -> Result<(HeldoutReport, serde_json::Value)> {
+        let h = self.heldout.check(self.step, &self.model, &self.store, &self.normalizer);
+        let line = serde_json::to_value(&h).expect("serializes");
+        self.last_check = Some(h.clone());
+        Ok((h, line))
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        let info = self.pairs.info();
+        let ck = AdapterCheckpoint {
+            config: CheckpointConfig {
+                format: CHECKPOINT_FORMAT.into(),
+                format_version: CHECKPOINT_VERSION,
+                robot: info.robot.clone(),
+                joint_names: info.joint_names.clone(),
+                model: self.model.config,
+                train: self.config.clone(),
+                step: self.step,
+                pairs: self.pairs.dir().to_path_buf(),
+            },
+            model: self.model.clone(),
+            store: self.store.clone(),
+            normalizer: self.normalizer.clone(),
+        };
+        ck.save(dir)
+    }
+}
+
 /// Trains G_e on `pairs` (whose robot must be `robot`, compared case-insensitively), writing
 /// `out/metrics.jsonl` (replaced) and the checkpoint `out/checkpoint`. Needs frames on both
 /// sides of the split.
@@ -167,78 +231,39 @@ pub fn train(pairs: &PairSet, robot: &str, config: &TrainConfig, out: &Path, on_
     let mut store = ParamStore::new();
     let model = Adapter::new(AdapterConfig::paper(pairs.d_e()), &mut store);
     model.init(&mut store, config.seed);
-    let mut opt = AdamW::new(store.len(), BETAS[0], BETAS[1], config.weight_decay);
+    let opt = AdamW::new(store.len(), BETAS[0], BETAS[1], config.weight_decay);
     let heldout = HeldoutSet::gather(pairs, &heldout_frames.evenly(config.eval_frames), &normalizer);
-
     let (b, d) = (config.batch, pairs.d_e());
-    let (mut x, mut target, mut dy) = (vec![0.0f32; b * d], vec![0.0f32; b * POSE_DIM], vec![0.0f32; b * POSE_DIM]);
-    let (mut acts, mut scratch) = (AdapterActs::default(), AdapterScratch::default());
-    let n_train = train_frames.len().min(u32::MAX as usize) as u32;
-    let started = Instant::now();
-    let mut final_loss = f32::NAN;
-    let mut last_check = None;
-    for step in 0..config.steps {
-        let mut rng = step_rng(config.seed, step);
-        for i in 0..b {
-            let r = train_frames.get(rng.below(n_train) as usize);
-            x[i * d..(i + 1) * d].copy_from_slice(pairs.dof_frame(r));
-            target[i * POSE_DIM..(i + 1) * POSE_DIM].copy_from_slice(pairs.pose_frame(r));
-        }
-        normalizer.normalize_input(&mut x);
-        normalizer.normalize_output(&mut target);
-        model.forward(store.values(), &x, b, &mut acts);
-        let loss = mse_with_grad(&acts.y, &target, &mut dy);
-        if !loss.is_finite() {
-            return Err(AdapterError::NonFinite { step });
-        }
-        store.zero_grad();
-        {
-            let (p, mut g) = store.split();
-            model.backward(p, &mut g, &acts, &dy, &mut scratch);
-        }
-        let grad_norm = clip_grad_norm(&mut store.grad, config.clip);
-        let lr = cosine_lr(config.lr, step, config.steps);
-        opt.update(&mut store.data, &store.grad, lr);
-        final_loss = loss;
-        let done = step + 1;
-        let report = StepReport { step: done, loss, lr, grad_norm, steps_per_s: done as f64 / started.elapsed().as_secs_f64().max(1e-9) };
-        metrics.append(&report)?;
-        on_event(Event::Step(&report));
-        if (config.eval_every > 0 && done % config.eval_every == 0) || done == config.steps {
-            let h = heldout.check(done, &model, &store, &normalizer);
-            metrics.append(&h)?;
-            on_event(Event::Heldout(&h));
-            last_check = Some(h);
-        }
-    }
-
-    let ck_dir = checkpoint_dir(out);
-    let ck = AdapterCheckpoint {
-        config: CheckpointConfig {
-            format: CHECKPOINT_FORMAT.into(),
-            format_version: CHECKPOINT_VERSION,
-            robot: info.robot.clone(),
-            joint_names: info.joint_names.clone(),
-            model: model.config,
-            train: config.clone(),
-            step: config.steps,
-            pairs: pairs.dir().to_path_buf(),
-        },
+    let (n_train, n_heldout) = (train_frames.len(), heldout_frames.len());
+    let mut trainer = AdapterTrainer {
+        pairs,
+        config: config.clone(),
+        train_frames,
         model,
         store,
+        opt,
+        schedule: Schedule::new(config.lr, config.steps, 0.0, 0, 0.0),
         normalizer,
+        heldout,
+        step: 0,
+        x: vec![0.0; b * d],
+        target: vec![0.0; b * POSE_DIM],
+        dy: vec![0.0; b * POSE_DIM],
+        acts: AdapterActs::default(),
+        scratch: AdapterScratch::default(),
+        last_check: None,
     };
-    ck.save(&ck_dir)?;
-    on_event(Event::Checkpoint(&ck_dir));
+    let loop_config = LoopConfig { steps: config.steps, eval_every: config.eval_every, checkpoint_every: 0 };
+    let run = wbwam_train::run(&mut trainer, &loop_config, &metrics, &checkpoint_dir(out), on_event)?;
     Ok(TrainSummary {
-        steps: config.steps,
-        parameters: ck.store.len(),
-        train_frames: train_frames.len(),
-        heldout_frames: heldout_frames.len(),
-        final_loss,
-        heldout: last_check.expect("the last step runs a check"),
-        seconds: started.elapsed().as_secs_f64(),
-        checkpoint: ck_dir,
+        steps: run.steps,
+        parameters: trainer.store.len(),
+        train_frames: n_train,
+        heldout_frames: n_heldout,
+        final_loss: run.final_loss,
+        heldout: trainer.last_check.expect("the last step runs a check"),
+        seconds: run.seconds,
+        checkpoint: run.checkpoint,
         metrics: metrics.path().to_path_buf(),
     })
 }

@@ -15,5 +15,4 @@ pub mod optim;
 pub mod parallel;
 pub mod params;
 pub mod rope;
-pub mod run_log;
 pub mod simd;

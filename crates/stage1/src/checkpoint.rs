@@ -16,7 +16,8 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use wbwam_engine::optim::AdamW;
 use wbwam_atomic::PartialDir;
-use wbwam_engine::params::{bytemuck_f32, read_f32_into, ParamStore};
+use wbwam_engine::params::ParamStore;
+use wbwam_train::optimizer;
 use wbwam_models::motion_expert::{MotionExpert, MotionExpertConfig};
 
 use crate::batch::Normalizer;
@@ -65,26 +66,11 @@ pub fn save(dir: &Path, config: &Stage1Config, model: &MotionExpert, store: &Par
     partial.write("model.json", serde_json::to_string_pretty(&model.config).expect("config serializes").as_bytes())?;
     let meta = HashMap::from([("format".to_string(), "wbwam-motion-expert".to_string()), ("step".to_string(), state.step.to_string())]);
     partial.write("model.safetensors", &store.to_safetensors(Some(meta)))?;
-    partial.write("optimizer.safetensors", &optimizer_bytes(opt))?;
+    partial.write(optimizer::FILE, &optimizer::to_bytes(opt))?;
     partial.write("normalizer.json", serde_json::to_string_pretty(normalizer).expect("serializes").as_bytes())?;
     partial.write("state.json", serde_json::to_string_pretty(state).expect("serializes").as_bytes())?;
     partial.commit()?;
     Ok(())
-}
-
-fn optimizer_bytes(opt: &AdamW) -> Vec<u8> {
-    use safetensors::tensor::{Dtype, TensorView};
-    let meta = HashMap::from([
-        ("step".to_string(), opt.step.to_string()),
-        ("beta1".to_string(), opt.beta1.to_string()),
-        ("beta2".to_string(), opt.beta2.to_string()),
-        ("weight_decay".to_string(), opt.weight_decay.to_string()),
-    ]);
-    let views = vec![
-        ("m".to_string(), TensorView::new(Dtype::F32, vec![opt.m.len()], bytemuck_f32(&opt.m)).expect("length matches")),
-        ("v".to_string(), TensorView::new(Dtype::F32, vec![opt.v.len()], bytemuck_f32(&opt.v)).expect("length matches")),
-    ];
-    safetensors::serialize(views, &Some(meta)).expect("in-memory tensors serialize")
 }
 
 fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
@@ -110,22 +96,7 @@ pub fn load(dir: &Path) -> Result<Checkpoint> {
 
 /// Loads the AdamW moments saved beside a checkpoint's model.
 pub fn load_optimizer(dir: &Path, n: usize) -> Result<AdamW> {
-    let path = dir.join("optimizer.safetensors");
-    let bytes = std::fs::read(&path).map_err(io_err(&path))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| cerr(&path, e.to_string()))?;
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| cerr(&path, e.to_string()))?;
-    let meta = meta.metadata().clone().unwrap_or_default();
-    let num = |k: &str| -> Result<f64> { meta.get(k).and_then(|v| v.parse().ok()).ok_or_else(|| cerr(&path, format!("metadata lacks {k}"))) };
-    let mut opt = AdamW::new(n, num("beta1")? as f32, num("beta2")? as f32, num("weight_decay")? as f32);
-    opt.step = num("step")? as u64;
-    for (name, buf) in [("m", &mut opt.m), ("v", &mut opt.v)] {
-        let t = st.tensor(name).map_err(|_| cerr(&path, format!("no tensor {name}")))?;
-        if t.shape() != [n] {
-            return Err(cerr(&path, format!("{name} has shape {:?}, the model has {n} parameters", t.shape())));
-        }
-        read_f32_into(t.data(), buf);
-    }
-    Ok(opt)
+    optimizer::load(&dir.join(optimizer::FILE), n).map_err(|e| cerr(&e.path, e.message))
 }
 
 /// The default checkpoint directory of a run.

@@ -2,7 +2,6 @@
 //!
 //! - [`config`]: the `stage1.toml` file (model preset and overrides, data, optimization).
 //! - [`batch`]: normalization and the training/evaluation batches (windows + text tokens).
-//! - [`schedule`]: warmup then cosine with restarts.
 //! - [`checkpoint`]: checkpoint directories, written atomically.
 //! - [`train`]: the pretraining loop, resumable exactly.
 //! - [`curve`]: the learning curve of a run's `metrics.jsonl`, as a PNG.
@@ -14,7 +13,6 @@ pub mod checkpoint;
 pub mod config;
 pub mod curve;
 pub mod eval;
-pub mod schedule;
 pub mod study;
 pub mod train;
 
@@ -89,7 +87,7 @@ pub enum Stage1Error {
     Picture(#[from] wbwam_viz::VizError),
     /// `metrics.jsonl` could not be written.
     #[error(transparent)]
-    Metrics(#[from] wbwam_engine::run_log::MetricsError),
+    Metrics(#[from] wbwam_train::MetricsError),
     /// A result could not be written atomically.
     #[error(transparent)]
     Write(#[from] wbwam_atomic::AtomicError),

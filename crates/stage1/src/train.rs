@@ -5,7 +5,6 @@
 //! so a resumed run takes the same steps as an uninterrupted one.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use serde::Serialize;
 use wbwam_corpus::sampler::{WindowSampler, FUTURE, WINDOW};
@@ -22,11 +21,10 @@ use crate::batch::{MotionBatch, Normalizer, TextBatch, TextTable};
 use crate::checkpoint::{self, TrainState};
 use crate::config::Stage1Config;
 use crate::eval::{evaluate, heldout_windows, EvalOptions, EvalReport};
-use crate::schedule::Schedule;
-use wbwam_engine::run_log::MetricsLog;
 use crate::{Result, Stage1Error};
+use wbwam_train::{step_rng, LoopConfig, LoopEvent, MetricsLog, RunSummary, Schedule, StepFigures};
 
-pub use wbwam_engine::run_log::StepReport;
+pub use wbwam_train::StepReport;
 
 /// A periodic held-out check.
 #[derive(Clone, Debug, Serialize)]
@@ -51,14 +49,7 @@ impl HeldoutReport {
 }
 
 /// What the loop reports as it goes.
-pub enum Event<'a> {
-    /// After every step.
-    Step(&'a StepReport),
-    /// After a held-out check.
-    Heldout(&'a HeldoutReport),
-    /// After a checkpoint was written.
-    Checkpoint(&'a Path),
-}
+pub type Event<'a> = LoopEvent<'a, HeldoutReport>;
 
 /// A training run in memory.
 pub struct Trainer<'c> {
@@ -87,9 +78,6 @@ pub struct Trainer<'c> {
     heldout: Vec<(usize, usize)>,
 }
 
-fn step_rng(seed: u64, step: u64) -> InitRng {
-    InitRng::new(seed ^ (step + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15))
-}
 
 impl<'c> Trainer<'c> {
     /// A fresh run, or the continuation of the checkpoint in `resume`.
@@ -197,7 +185,7 @@ impl<'c> Trainer<'c> {
     }
 
     /// One optimizer step.
-    pub fn train_step(&mut self, started: Instant, steps_at_start: u64) -> Result<StepReport> {
+    fn step_once(&mut self) -> Result<StepFigures> {
         let mut rng = step_rng(self.config.train.seed, self.step);
         let (x_sigma, target, sigma) = self.prepare(&mut rng);
         let b = self.config.train.batch;
@@ -213,8 +201,7 @@ impl<'c> Trainer<'c> {
         let lr = self.schedule.at(self.step);
         self.opt.update(&mut self.store.data, &self.store.grad, lr);
         self.step += 1;
-        let elapsed = started.elapsed().as_secs_f64().max(1e-9);
-        Ok(StepReport { step: self.step, loss, lr, grad_norm, steps_per_s: (self.step - steps_at_start) as f64 / elapsed })
+        Ok(StepFigures { loss, lr, grad_norm, extra: Default::default() })
     }
 
     /// Flow loss on fixed held-out windows with fixed times and noise (comparable across steps).
@@ -278,16 +265,32 @@ impl<'c> Trainer<'c> {
 }
 
 /// Figures of a finished run.
-#[derive(Clone, Debug, Serialize)]
-pub struct TrainSummary {
-    /// Steps done.
-    pub steps: u64,
-    /// Loss of the last step.
-    pub final_loss: f32,
-    /// Wall-clock seconds of this invocation.
-    pub seconds: f64,
-    /// Checkpoint directory.
-    pub checkpoint: PathBuf,
+pub type TrainSummary = RunSummary;
+
+impl wbwam_train::Trainer for Trainer<'_> {
+    type Error = Stage1Error;
+    type Heldout = HeldoutReport;
+
+    fn step(&self) -> u64 {
+        self.step
+    }
+
+    fn train_step(&mut self) -> Result<StepFigures> {
+        self.step_once()
+    }
+
+    fn heldout(&mut self) -> Result<(HeldoutReport, serde_json::Value)> {
+        let h = self.heldout_check();
+        let mut line = serde_json::json!({ "step": h.step, "heldout_loss": h.heldout_loss });
+        for row in &h.mpjre.rows {
+            line[format!("mpjre_h32/{}", row.method)] = serde_json::json!(row.h32);
+        }
+        Ok((h, line))
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        Trainer::save(self, dir)
+    }
 }
 
 /// Runs (or resumes) pretraining to `config.train.steps`, writing `metrics.jsonl` and the
@@ -304,29 +307,7 @@ pub fn pretrain(config: &Stage1Config, corpus: &Corpus, resume: bool, on_event: 
     } else {
         (Trainer::new(config, corpus, None)?, MetricsLog::fresh(&metrics_path)?)
     };
-    let started = Instant::now();
-    let at_start = trainer.step;
-    let t = config.train.clone();
-    let mut last_loss = f32::NAN;
-    while trainer.step < t.steps {
-        let r = trainer.train_step(started, at_start)?;
-        last_loss = r.loss;
-        metrics.append(&serde_json::to_value(&r).expect("serializes"))?;
-        on_event(Event::Step(&r));
-        let done = trainer.step == t.steps;
-        if t.eval_every > 0 && (trainer.step % t.eval_every == 0 || done) {
-            let h = trainer.heldout_check();
-            let mut v = serde_json::json!({ "step": h.step, "heldout_loss": h.heldout_loss });
-            for row in &h.mpjre.rows {
-                v[format!("mpjre_h32/{}", row.method)] = serde_json::json!(row.h32);
-            }
-            metrics.append(&v)?;
-            on_event(Event::Heldout(&h));
-        }
-        if (t.checkpoint_every > 0 && trainer.step % t.checkpoint_every == 0) || done {
-            trainer.save(&ck_dir)?;
-            on_event(Event::Checkpoint(&ck_dir));
-        }
-    }
-    Ok(TrainSummary { steps: trainer.step, final_loss: last_loss, seconds: started.elapsed().as_secs_f64(), checkpoint: ck_dir })
+    let t = &config.train;
+    let loop_config = LoopConfig { steps: t.steps, eval_every: t.eval_every, checkpoint_every: t.checkpoint_every };
+    wbwam_train::run(&mut trainer, &loop_config, &metrics, &ck_dir, on_event)
 }

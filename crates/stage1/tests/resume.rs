@@ -2,7 +2,6 @@
 //! of an uninterrupted one; the loss falls; the checkpoint evaluates.
 
 use std::path::Path;
-use std::time::Instant;
 
 use wbwam_corpus::build::build;
 use wbwam_corpus::config::{CorpusConfig, Filters, SourceConfig};
@@ -11,6 +10,7 @@ use wbwam_stage1::checkpoint;
 use wbwam_stage1::config::Stage1Config;
 use wbwam_stage1::eval::{evaluate, EvalOptions};
 use wbwam_stage1::train::Trainer;
+use wbwam_train::Trainer as _;
 use wbwam_text::{TextEmbedding, TextEncoder, TextError};
 
 /// A deterministic stand-in encoder: token `i` of a text is a hash-seeded vector, so different
@@ -70,19 +70,18 @@ fn resumed_run_equals_uninterrupted_and_loss_falls() {
     let tmp = tempfile::tempdir().unwrap();
     let c = corpus(tmp.path());
     let cfg = config(c.dir(), &tmp.path().join("run"), 8);
-    let t0 = Instant::now();
 
     let mut straight = Trainer::new(&cfg, &c, None).unwrap();
-    let a: Vec<f32> = (0..8).map(|_| straight.train_step(t0, 0).unwrap().loss).collect();
+    let a: Vec<f32> = (0..8).map(|_| straight.train_step().unwrap().loss).collect();
 
     let mut first = Trainer::new(&cfg, &c, None).unwrap();
-    let mut b: Vec<f32> = (0..4).map(|_| first.train_step(t0, 0).unwrap().loss).collect();
+    let mut b: Vec<f32> = (0..4).map(|_| first.train_step().unwrap().loss).collect();
     let ck = tmp.path().join("ck");
     first.save(&ck).unwrap();
     drop(first);
     let mut resumed = Trainer::new(&cfg, &c, Some(&ck)).unwrap();
     assert_eq!(resumed.step, 4);
-    b.extend((0..4).map(|_| resumed.train_step(t0, 4).unwrap().loss));
+    b.extend((0..4).map(|_| resumed.train_step().unwrap().loss));
     assert_eq!(a, b, "resumed losses must equal the uninterrupted run's");
     assert_eq!(straight.store.data, resumed.store.data, "and so must the parameters");
 
@@ -107,9 +106,8 @@ fn loss_falls_when_training_on_the_corpus() {
     let tmp = tempfile::tempdir().unwrap();
     let c = corpus(tmp.path());
     let cfg = config(c.dir(), &tmp.path().join("run"), 200);
-    let t0 = Instant::now();
     let mut t = Trainer::new(&cfg, &c, None).unwrap();
-    let losses: Vec<f32> = (0..200).map(|_| t.train_step(t0, 0).unwrap().loss).collect();
+    let losses: Vec<f32> = (0..200).map(|_| t.train_step().unwrap().loss).collect();
     let head: f32 = losses[..20].iter().sum::<f32>() / 20.0;
     let tail: f32 = losses[180..].iter().sum::<f32>() / 20.0;
     println!("mean loss, first 20 steps {head:.4}, last 20 steps {tail:.4}");
@@ -133,20 +131,19 @@ fn mirrored_training_resumes_exactly_and_conditions_on_mirrored_texts() {
     let plain = config(c.dir(), &tmp.path().join("plain"), 6);
     let mut cfg = config(c.dir(), &tmp.path().join("run"), 6);
     cfg.data.mirror = true;
-    let t0 = Instant::now();
 
     let mut straight = Trainer::new(&cfg, &c, None).unwrap();
-    let a: Vec<f32> = (0..6).map(|_| straight.train_step(t0, 0).unwrap().loss).collect();
+    let a: Vec<f32> = (0..6).map(|_| straight.train_step().unwrap().loss).collect();
     let mut first = Trainer::new(&cfg, &c, None).unwrap();
-    let mut b: Vec<f32> = (0..3).map(|_| first.train_step(t0, 0).unwrap().loss).collect();
+    let mut b: Vec<f32> = (0..3).map(|_| first.train_step().unwrap().loss).collect();
     let ck = tmp.path().join("ck");
     first.save(&ck).unwrap();
     drop(first);
     let mut resumed = Trainer::new(&cfg, &c, Some(&ck)).unwrap();
-    b.extend((0..3).map(|_| resumed.train_step(t0, 3).unwrap().loss));
+    b.extend((0..3).map(|_| resumed.train_step().unwrap().loss));
     assert_eq!(a, b, "a mirrored run resumes exactly (its mirror draws are part of each step's stream)");
     let mut unmirrored = Trainer::new(&plain, &c, None).unwrap();
-    let u: Vec<f32> = (0..6).map(|_| unmirrored.train_step(t0, 0).unwrap().loss).collect();
+    let u: Vec<f32> = (0..6).map(|_| unmirrored.train_step().unwrap().loss).collect();
     assert_ne!(a, u, "mirroring changes the batches");
     assert_eq!(checkpoint::load(&ck).unwrap().normalizer, Trainer::new(&cfg, &c, None).unwrap().normalizer, "the symmetric normalizer is saved");
 

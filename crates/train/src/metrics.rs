@@ -1,5 +1,5 @@
-//! What a training run logs, shared by every trainer (Stage I, the adapter): the per-step report
-//! and `metrics.jsonl`, one JSON object per line, each with its `step`.
+//! What a training run logs: the per-step report and `metrics.jsonl`, one JSON object per line,
+//! each with its `step`.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -19,6 +19,9 @@ pub struct StepReport {
     pub grad_norm: f32,
     /// Steps per second since the run (or resume) started.
     pub steps_per_s: f64,
+    /// The trainer's own figures, as more fields of the same line.
+    #[serde(flatten)]
+    pub extra: std::collections::BTreeMap<String, f64>,
 }
 
 /// The metrics file could not be read or written.
