@@ -7,7 +7,9 @@ Written from the documented message format, without openpi: websockets (asyncio 
 - on connect the server sends its metadata, a msgpack map;
 - each request is one binary message, the msgpack of the observation dict, numpy arrays encoded as
   {b"__ndarray__": True, b"data": bytes, b"dtype": dtype.str, b"shape": shape} and numpy scalars as
-  {b"__npgeneric__": True, b"data": value.item(), b"dtype": dtype.str};
+  {b"__npgeneric__": True, b"data": value.item(), b"dtype": dtype.str}; beside "observation/state" (n,)
+  the motion history "observation/state_history", float32 (HISTORY, n), oldest first, its last row the
+  state; a request without it is an episode's first step: the state repeated HISTORY times;
 - each reply is one binary message, {"actions": array (HORIZON, DIM), "server_timing": {...}};
 - on an error the server sends the traceback as a text message and closes with code 1011.
 
@@ -15,7 +17,9 @@ The actions are a deterministic function of the observation, so the client can c
     actions[t, j] = state[j % len(state)] + t + 1000 * mean(image)      (mean 0 without an image)
 computed in float64 and sent as float32. Some prompts are test hooks: "float64" sends float64,
 "big-endian" sends >f4, "int32" sends int32 (which a client must refuse), "slow" waits 2 s before
-replying, "raise" fails on the server.
+replying, "raise" fails on the server, "history" echoes the motion history as
+    actions[t, j] = state_history[t % HISTORY, j % len(state)]
+(after the server-side fill, so a request without the key echoes the state repeated).
 
 With --hold V0,V1,...,V33 [--ramp R] the server ignores the observation's content (after checking it) and
 always replies with that action repeated HORIZON times, row t adding R * t to dimension 7: the
@@ -36,6 +40,7 @@ import websockets.asyncio.server
 import websockets.frames
 
 HORIZON, DIM = 32, 34
+HISTORY = 16
 
 HOLD = None
 RAMP = 0.0
@@ -74,11 +79,24 @@ def unpack(data):
     return msgpack.unpackb(data, object_hook=decode_numpy)
 
 
+def state_history(obs, state):
+    """The motion history (HISTORY, n) of a request; without the key, the state repeated HISTORY times."""
+    history = obs.get("observation/state_history")
+    if history is None:
+        return np.tile(state, (HISTORY, 1))
+    if not (isinstance(history, np.ndarray) and history.dtype == np.float32 and history.shape == (HISTORY, state.size)):
+        raise ValueError(f"observation/state_history must be float32 ({HISTORY}, {state.size}), got {history!r}")
+    if not np.array_equal(history[-1], state):
+        raise ValueError("the newest row of observation/state_history must equal observation/state")
+    return history
+
+
 def respond(obs):
     """The reply to one observation; raises on anything a correct client would not send."""
     state = obs["observation/state"]
     if not (isinstance(state, np.ndarray) and state.dtype == np.float32 and state.ndim == 1 and state.size > 0):
         raise ValueError(f"observation/state must be a non-empty float32 vector, got {state!r}")
+    history = state_history(obs, state)
     image = obs.get("observation/image")
     if image is not None and not (image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3):
         raise ValueError(f"observation/image must be uint8 (H, W, 3), got {image.dtype} {image.shape}")
@@ -92,6 +110,10 @@ def respond(obs):
         actions = np.tile(HOLD, (HORIZON, 1))
         actions[:, 7] += RAMP * np.arange(HORIZON)
         return {"actions": actions.astype("<f4")}
+    if prompt == "history":
+        t = np.arange(HORIZON)[:, None] % HISTORY
+        j = np.arange(DIM)[None, :] % state.size
+        return {"actions": history[t, j].astype("<f4")}
     mean = float(image.mean()) if image is not None else 0.0
     t = np.arange(HORIZON)[:, None]
     j = np.arange(DIM)[None, :]

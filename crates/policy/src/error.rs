@@ -194,6 +194,24 @@ pub enum PolicyError {
         len: usize,
     },
 
+    /// A motion history that is not `HISTORY` rows of the state's length.
+    #[error("state history is {found}, expected ({}, {}): HISTORY rows of the state's {} values", expected[0], expected[1], expected[1])]
+    HistoryShape {
+        /// What it is instead, e.g. "16 rows of lengths [36, 36, 35, ...]" or "shape [8, 36]".
+        found: String,
+        /// (HISTORY, state length).
+        expected: [usize; 2],
+    },
+
+    /// An observation field (on the server side of the wire) of the wrong dtype, shape or kind.
+    #[error("{key}: {reason}")]
+    ObservationField {
+        /// The key of the field.
+        key: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+
     /// An action chunk that is empty or whose value count is not horizon * dim.
     #[error("action chunk ({horizon}, {dim}) must have horizon, dim >= 1 and horizon * dim values, got {len}")]
     ChunkSize {

@@ -1,6 +1,6 @@
 //! What a policy sees and returns, and the `Policy` trait that in-process and served policies share.
 
-use crate::PolicyError;
+use crate::{PolicyError, StateHistory, HISTORY};
 
 /// An 8-bit RGB image, rows top to bottom, pixels left to right, 3 bytes (R, G, B) per pixel (HWC).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -32,7 +32,8 @@ impl RgbImage {
     }
 }
 
-/// One query's worth of input: an optional egocentric image, proprioception and the instruction.
+/// One query's worth of input: an optional egocentric image, proprioception, its recent history and the
+/// instruction.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Observation {
     /// The egocentric camera image (224 x 224 in the G1 suite), if the task renders one.
@@ -40,8 +41,38 @@ pub struct Observation {
     /// Proprioception; in the G1 suite 36 values: 29 joint positions (rad) then the root pose
     /// x, y, z (m), qx, qy, qz, qw.
     pub state: Vec<f32>,
+    /// The motion history: the states of the last [`HISTORY`] control steps (30 Hz in the G1 suite), oldest
+    /// first, newest last, each laid out (and in the units of) `state`: shape (HISTORY, `state.len()`). The
+    /// newest row equals `state`; at an episode's first step every row is the first state. Built by
+    /// [`StateHistory`], which owns that rule.
+    pub state_history: Vec<Vec<f32>>,
     /// The language instruction.
     pub prompt: String,
+}
+
+impl Observation {
+    /// The observation of an episode's first step: `state_history` is `state` repeated [`HISTORY`] times.
+    pub fn new(image: Option<RgbImage>, state: Vec<f32>, prompt: impl Into<String>) -> Self {
+        Self::from_history(image, &StateHistory::new(&state), prompt)
+    }
+
+    /// An observation from a history: `state` is its newest row, `state_history` all its rows.
+    pub fn from_history(image: Option<RgbImage>, history: &StateHistory, prompt: impl Into<String>) -> Self {
+        Self { image, state: history.newest().to_vec(), state_history: history.to_rows(), prompt: prompt.into() }
+    }
+
+    /// Checks that `state_history` has [`HISTORY`] rows of `state.len()` values (the fields are public, so the
+    /// encoder checks before sending).
+    pub fn check_history(&self) -> Result<(), PolicyError> {
+        let dim = self.state.len();
+        if self.state_history.len() == HISTORY && self.state_history.iter().all(|row| row.len() == dim) {
+            Ok(())
+        } else {
+            let lengths: Vec<usize> = self.state_history.iter().map(Vec::len).collect();
+            let found = format!("{} rows of lengths {lengths:?}", lengths.len());
+            Err(PolicyError::HistoryShape { found, expected: [HISTORY, dim] })
+        }
+    }
 }
 
 /// A chunk of future actions, `horizon` rows of `dim` values (e.g. 32 x 34), executed one row per control

@@ -6,7 +6,7 @@ use std::net::TcpListener;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use wbwam_policy::{ConnectOptions, Observation, Policy, PolicyError, RgbImage, WebsocketPolicy};
+use wbwam_policy::{ConnectOptions, Observation, Policy, PolicyError, RgbImage, StateHistory, WebsocketPolicy, WireKeys, HISTORY};
 
 /// The server's action chunk shape.
 const HORIZON: usize = 32;
@@ -70,13 +70,20 @@ fn options() -> ConnectOptions {
     }
 }
 
-fn observation(seed: usize, image: bool, prompt: &str) -> Observation {
+/// An observation `steps` control steps into an episode: every state differs (step `t` adds `t / 64`).
+fn observation_at(seed: usize, steps: usize, image: bool, prompt: &str) -> Observation {
     let image = image.then(|| {
         let data = (0..224 * 224 * 3).map(|i| ((i * 7 + seed * 31 + i / 1000) % 256) as u8).collect();
         RgbImage::new(224, 224, data).expect("image")
     });
-    let state = (0..36).map(|i| (i as f32 - 17.0) * 0.125 + seed as f32).collect();
-    Observation { image, state, prompt: prompt.into() }
+    let state = |t: usize| -> Vec<f32> { (0..36).map(|i| (i as f32 - 17.0) * 0.125 + seed as f32 + t as f32 / 64.0).collect() };
+    let mut history = StateHistory::new(&state(0));
+    (1..=steps).for_each(|t| history.push(&state(t)));
+    Observation::from_history(image, &history, prompt)
+}
+
+fn observation(seed: usize, image: bool, prompt: &str) -> Observation {
+    observation_at(seed, 20, image, prompt)
 }
 
 /// The server's actions, computed as it does: in f64, `(state[j % n] + t) + 1000 * mean(image)`, then
@@ -158,4 +165,38 @@ fn replaces_a_connection_the_server_closed_while_idle() {
     let obs = observation(1, true, "after a pause");
     assert_eq!(policy.infer(&obs).expect("infer after idling").values(), &expected(&obs)[..]);
     assert!(policy.reconnects() >= 1, "the server should have closed the idle connection");
+}
+
+/// The server's reply to the "history" prompt: `actions[t, j] = history[t % HISTORY, j % n]`.
+fn echoed(history: &[Vec<f32>]) -> Vec<f32> {
+    let n = history[0].len();
+    (0..HORIZON).flat_map(|t| (0..DIM).map(move |j| history[t % HISTORY][j % n])).collect()
+}
+
+#[test]
+fn the_history_reaches_the_server_and_its_absence_is_an_episode_start() {
+    let Some(python) = python() else { return };
+    let server = start(&python, 0.0, 20.0);
+    let mut policy = WebsocketPolicy::connect(&server.url, options()).expect("connect");
+    // The server checks the shape (16, 36), the dtype and that the newest row is the state, then echoes it.
+    for steps in [0, 3, 15, 40] {
+        let obs = observation_at(steps, steps, steps % 2 == 0, "history");
+        assert_eq!(obs.state_history.len(), HISTORY);
+        let chunk = policy.infer(&obs).unwrap_or_else(|e| panic!("infer after {steps} steps: {e}"));
+        assert_eq!(chunk.values(), &echoed(&obs.state_history)[..], "after {steps} steps");
+    }
+    // A client that leaves the key out (as openpi's own clients do) is at the start of an episode: the
+    // server fills the history with the state.
+    let plain = ConnectOptions { keys: WireKeys { state_history: None, ..WireKeys::default() }, ..options() };
+    let mut policy = WebsocketPolicy::connect(&server.url, plain).expect("connect");
+    let obs = observation_at(1, 30, true, "history");
+    let chunk = policy.infer(&obs).expect("infer without the key");
+    assert_eq!(chunk.values(), &echoed(&vec![obs.state.clone(); HISTORY])[..]);
+    assert_ne!(chunk.values(), &echoed(&obs.state_history)[..]);
+    // A history whose newest row is not the state is refused by the server.
+    let mut policy = WebsocketPolicy::connect(&server.url, options()).expect("connect");
+    let mut bad = observation_at(2, 5, false, "history");
+    bad.state_history[HISTORY - 1][0] += 1.0;
+    let err = policy.infer(&bad).expect_err("newest row is not the state");
+    assert!(matches!(&err, PolicyError::Server { message, .. } if message.contains("must equal observation/state")), "{err}");
 }

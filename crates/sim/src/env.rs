@@ -4,12 +4,16 @@
 //! turns the 34-D action into joint targets (position actuators) and a pelvis target; each physics
 //! step the [`PelvisSupport`] wrench is applied to the pelvis and logged. Grasp welds switch at the
 //! control rate (rule in [`crate::task`]). Observations carry what a policy may see (image,
-//! proprioception, instruction) and, separately, privileged state for scripted experts.
+//! proprioception and its last [`HISTORY`](wbwam_policy::HISTORY) states, instruction) and, separately, privileged state for
+//! scripted experts. The environment records every control frame's state into the episode's
+//! [`StateHistory`] (reset with the first state, pushed after each step), so every observation, whoever
+//! drives the environment and however often a policy is queried, holds the right window.
 
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::MjRenderer;
 use thiserror::Error;
 use wbwam_motion::Quat;
+use wbwam_policy::StateHistory;
 use wbwam_robot::kinematics::Pose;
 use wbwam_robot::model::RobotModel;
 
@@ -103,6 +107,10 @@ pub struct Observation {
     /// Proprioception ([`STATE_DIM`]): joints in model order, rad; root position, m; root
     /// quaternion x, y, z, w.
     pub state: [f64; STATE_DIM],
+    /// The motion history: the states of the last [`HISTORY`](wbwam_policy::HISTORY) control frames (30 Hz), (HISTORY,
+    /// [`STATE_DIM`]), oldest first, newest last, in float32 (the policy's precision; the newest row is
+    /// `state` rounded to f32). Right after a reset every row is the first state.
+    pub state_history: StateHistory,
     /// The task instruction.
     pub instruction: String,
     /// Privileged state for scripted experts; a policy under evaluation never sees it.
@@ -172,6 +180,7 @@ struct Episode {
     slip: f64,
     stance_time: f64,
     last_feet: [[f64; 3]; 2],
+    history: StateHistory,
     frame: usize,
     done: bool,
     fell: bool,
@@ -279,6 +288,7 @@ impl Env {
             slip: 0.0,
             stance_time: 0.0,
             last_feet: [[0.0; 3]; 2],
+            history: StateHistory::new(&[0.0; STATE_DIM]),
             frame: 0,
             done: false,
             fell: false,
@@ -293,6 +303,7 @@ impl Env {
         ep.data.forward();
         // Slip is measured from where the feet stand once settled.
         ep.last_feet = ep.ids.feet.map(|b| xpos(&ep.data, b));
+        ep.history.reset(&to_f32(&ep.state()));
         let obs = ep.observe(self.mode)?;
         self.episode = Some(ep);
         Ok(obs)
@@ -311,6 +322,8 @@ impl Env {
         // mj_step leaves body poses at the start of its last step: bring them up to qpos.
         ep.data.forward();
         ep.frame += 1;
+        let state = to_f32(&ep.state());
+        ep.history.push(&state);
         let world = ep.world();
         let reached = ep.milestones.update(&ep.layout, &world);
         ep.fell = ep.fell || world.fallen();
@@ -371,6 +384,11 @@ impl Env {
 /// object poses, datasets, like Unitree's CSV) says x, y, z, w.
 pub fn xyzw(wxyz: &[f64]) -> [f64; 4] {
     [wxyz[1], wxyz[2], wxyz[3], wxyz[0]]
+}
+
+/// A state as the policy gets it, float32.
+fn to_f32(state: &[f64; STATE_DIM]) -> [f32; STATE_DIM] {
+    state.map(|v| v as f32)
 }
 
 fn xpos<M: mujoco_rs::wrappers::mj_model::traits::ModelType>(data: &MjData<M>, body: usize) -> [f64; 3] {
@@ -513,6 +531,16 @@ impl Episode {
         }
     }
 
+    /// Proprioception now: joints, root position, root quaternion x, y, z, w.
+    fn state(&self) -> [f64; STATE_DIM] {
+        let qpos = self.data.qpos();
+        let mut state = [0.0; STATE_DIM];
+        state[..NJ].copy_from_slice(&qpos[7..ROBOT_NQ]);
+        state[NJ..NJ + 3].copy_from_slice(&qpos[0..3]);
+        state[NJ + 3..].copy_from_slice(&xyzw(&qpos[3..7]));
+        state
+    }
+
     fn observe(&mut self, mode: ObsMode) -> Result<Observation, SimError> {
         let image = match (mode, self.renderer.as_mut()) {
             (ObsMode::Rgb, Some(r)) => {
@@ -522,16 +550,14 @@ impl Episode {
             }
             _ => None,
         };
-        let qpos = self.data.qpos();
-        let mut state = [0.0; STATE_DIM];
-        state[..NJ].copy_from_slice(&qpos[7..ROBOT_NQ]);
-        state[NJ..NJ + 3].copy_from_slice(&qpos[0..3]);
-        state[NJ + 3..].copy_from_slice(&xyzw(&qpos[3..7]));
+        let state = self.state();
+        debug_assert_eq!(self.history.newest(), &to_f32(&state)[..], "the history is one step behind");
         let pelvis = Pose { pos: xpos(&self.data, self.ids.pelvis), quat: xquat(&self.data, self.ids.pelvis) };
         Ok(Observation {
             frame: self.frame,
             image,
             state,
+            state_history: self.history.clone(),
             instruction: self.layout.instruction.clone(),
             privileged: Privileged { world: self.world(), palms: [self.palm(0), self.palm(1)], pelvis, root_target: self.controller.root() },
         })

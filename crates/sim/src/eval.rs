@@ -5,8 +5,9 @@
 //! the scripted expert (the ceiling; it is privileged and replans every frame), replay
 //! (demonstration `k`'s actions run open-loop from evaluation state `k`), static (hold the starting
 //! pose; the floor), and any [`wbwam_policy::Policy`] (in process, or an openpi-style server
-//! through [`wbwam_policy::WebsocketPolicy`]), which sees only the image, proprioception and
-//! instruction.
+//! through [`wbwam_policy::WebsocketPolicy`]), which sees only the image, proprioception (with its
+//! motion history, the states of the last 16 control frames, which the environment records every
+//! frame whatever `replan_every` is) and instruction.
 
 use std::path::{Path, PathBuf};
 
@@ -175,7 +176,8 @@ impl Agent for ReplayAgent {
     }
 }
 
-/// Any policy speaking the wbwam policy protocol (image, proprioception, instruction in; chunk out).
+/// Any policy speaking the wbwam policy protocol (image, proprioception and its history, instruction in;
+/// chunk out).
 pub struct PolicyAgent<P: Policy>(pub P, usize);
 
 impl<P: Policy> PolicyAgent<P> {
@@ -196,7 +198,8 @@ impl<P: Policy> Agent for PolicyAgent<P> {
             Some(rgb) => Some(RgbImage::new(IMAGE_SIZE, IMAGE_SIZE, rgb.clone())?),
             None => None,
         };
-        let query = PolicyObservation { image, state: obs.state.iter().map(|&v| v as f32).collect(), prompt: obs.instruction.clone() };
+        // The state is the history's newest row: `obs.state` in f32.
+        let query = PolicyObservation::from_history(image, &obs.state_history, obs.instruction.clone());
         let chunk = self.0.infer(&query)?;
         if chunk.dim() != ACTION_DIM {
             return Err(PolicyError::ActionShape { key: "actions".into(), shape: vec![chunk.horizon(), chunk.dim()] }.into());
@@ -434,51 +437,6 @@ pub fn summarize(task: TaskKind, policy: &str, results: &[RolloutResult]) -> Tas
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn result(points: f64, reached: Vec<Option<f64>>) -> RolloutResult {
-        RolloutResult {
-            rollout: 0,
-            seed: 0,
-            split: crate::task::Split::Seen,
-            points,
-            milestones: reached,
-            success: false,
-            fell: false,
-            sim_seconds: 10.0,
-            wall_seconds: 2.0,
-            support_force_pct: [10.0, 30.0],
-            support_torque: [1.0, 2.0],
-            slip_cm_per_s: 1.0,
-        }
-    }
-
-    #[test]
-    fn summary_score_rates_and_interval() {
-        let mut rs = vec![result(15.0, vec![Some(1.0), Some(2.0), Some(3.0)]), result(5.0, vec![Some(1.0), None, None]), result(0.0, vec![None, None, None])];
-        rs[2].split = crate::task::Split::Unseen;
-        let s = summarize(TaskKind::BoxTransfer, "t", &rs);
-        assert!((s.score - 100.0 * 20.0 / 45.0).abs() < 1e-9);
-        assert_eq!(s.milestone_rates[0].1, 2.0 / 3.0);
-        assert_eq!(s.milestone_rates[2].1, 1.0 / 3.0);
-        // Per-rollout scores 100, 33.3, 0: sample sd 50.9, half-width 1.96 * 50.9 / sqrt(3) = 57.6,
-        // clipped to [0, 100].
-        assert!((s.ci95[1] - 100.0).abs() < 1e-9);
-        assert!(s.ci95[0] == 0.0);
-        assert!((s.real_time_factor - 5.0).abs() < 1e-12);
-        assert!((s.score_by_split[0].unwrap() - 100.0 * 20.0 / 30.0).abs() < 1e-9);
-        assert_eq!(s.score_by_split[1], Some(0.0));
-        // Scores 60, 40, 60, 40 of 15 points: mean 50, sample sd 11.547, half-width 11.316.
-        let rs: Vec<RolloutResult> = [9.0, 6.0, 9.0, 6.0].iter().map(|&p| result(p, vec![Some(1.0), None, None])).collect();
-        let s = summarize(TaskKind::BoxTransfer, "t", &rs);
-        assert!((s.score - 50.0).abs() < 1e-9);
-        assert!((s.ci95[0] - (50.0 - 11.316_065)).abs() < 1e-4, "{:?}", s.ci95);
-        assert!((s.ci95[1] - (50.0 + 11.316_065)).abs() < 1e-4);
-    }
-}
-
 /// The agent a `--policy` spec names, with its name for reports: `expert` (the privileged scripted
 /// expert), `static` (holds the pose), `replay:DATASET_DIR` (a demonstration dataset's actions
 /// open-loop; `{task}` in the path becomes the task's name) or `ws://HOST:PORT` (an openpi-style
@@ -601,4 +559,49 @@ pub fn write_scene(task: TaskKind, seed: u64, out: &Path) -> Result<String, Eval
     }
     wbwam_atomic::write(out, xml.as_bytes()).map_err(|e| EvalError::Io { path: e.path, source: e.source })?;
     Ok(layout.instruction)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(points: f64, reached: Vec<Option<f64>>) -> RolloutResult {
+        RolloutResult {
+            rollout: 0,
+            seed: 0,
+            split: crate::task::Split::Seen,
+            points,
+            milestones: reached,
+            success: false,
+            fell: false,
+            sim_seconds: 10.0,
+            wall_seconds: 2.0,
+            support_force_pct: [10.0, 30.0],
+            support_torque: [1.0, 2.0],
+            slip_cm_per_s: 1.0,
+        }
+    }
+
+    #[test]
+    fn summary_score_rates_and_interval() {
+        let mut rs = vec![result(15.0, vec![Some(1.0), Some(2.0), Some(3.0)]), result(5.0, vec![Some(1.0), None, None]), result(0.0, vec![None, None, None])];
+        rs[2].split = crate::task::Split::Unseen;
+        let s = summarize(TaskKind::BoxTransfer, "t", &rs);
+        assert!((s.score - 100.0 * 20.0 / 45.0).abs() < 1e-9);
+        assert_eq!(s.milestone_rates[0].1, 2.0 / 3.0);
+        assert_eq!(s.milestone_rates[2].1, 1.0 / 3.0);
+        // Per-rollout scores 100, 33.3, 0: sample sd 50.9, half-width 1.96 * 50.9 / sqrt(3) = 57.6,
+        // clipped to [0, 100].
+        assert!((s.ci95[1] - 100.0).abs() < 1e-9);
+        assert!(s.ci95[0] == 0.0);
+        assert!((s.real_time_factor - 5.0).abs() < 1e-12);
+        assert!((s.score_by_split[0].unwrap() - 100.0 * 20.0 / 30.0).abs() < 1e-9);
+        assert_eq!(s.score_by_split[1], Some(0.0));
+        // Scores 60, 40, 60, 40 of 15 points: mean 50, sample sd 11.547, half-width 11.316.
+        let rs: Vec<RolloutResult> = [9.0, 6.0, 9.0, 6.0].iter().map(|&p| result(p, vec![Some(1.0), None, None])).collect();
+        let s = summarize(TaskKind::BoxTransfer, "t", &rs);
+        assert!((s.score - 50.0).abs() < 1e-9);
+        assert!((s.ci95[0] - (50.0 - 11.316_065)).abs() < 1e-4, "{:?}", s.ci95);
+        assert!((s.ci95[1] - (50.0 + 11.316_065)).abs() < 1e-4);
+    }
 }
