@@ -23,6 +23,7 @@ mod retarget_cmd;
 mod sim_cmd;
 mod robot_cmd;
 mod stage1_cmd;
+mod stage2_cmd;
 mod text_cmd;
 
 #[derive(Parser)]
@@ -66,6 +67,11 @@ enum Command {
     /// Studies that train several runs.
     #[command(subcommand)]
     Study(stage1_cmd::StudyCmd),
+    /// The linear video codec of Stage II (Wan2.2-TI2V's latent geometry).
+    #[command(subcommand)]
+    Video(stage2_cmd::VideoCmd),
+    /// Stage II: post-train the Video, Motion and Action experts on the simulated demonstrations.
+    Posttrain(stage2_cmd::PosttrainArgs),
     /// Robot models: joint table and body tree.
     #[command(subcommand)]
     Robot(robot_cmd::RobotCmd),
@@ -314,6 +320,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Pretrain(args) => stage1_cmd::pretrain_cmd(&args),
         Command::Eval(cmd) => stage1_cmd::eval_cmd(&cmd),
         Command::Study(cmd) => stage1_cmd::study_cmd(&cmd),
+        Command::Video(cmd) => stage2_cmd::video_cmd(cmd),
+        Command::Posttrain(args) => stage2_cmd::posttrain_cmd(&args),
         Command::Robot(cmd) => robot_cmd::run(cmd),
         Command::Retarget(args) => retarget_cmd::run(&args),
         Command::Adapter(cmd) => adapter_cmd::run(cmd),

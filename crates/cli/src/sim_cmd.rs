@@ -4,7 +4,7 @@ use std::num::NonZeroUsize;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use wbwam_sim::eval::{evaluate_policy, summary_table, write_expert_views, write_scene, write_summaries, CHUNK_ROWS};
+use wbwam_sim::eval::{evaluate_agent, evaluate_policy, summary_table, write_expert_views, write_scene, write_summaries, EvalOptions, PolicyAgent, CHUNK_ROWS};
 use wbwam_sim::task::{TaskKind, TaskSet};
 
 /// The `wbwam sim` subcommands.
@@ -55,7 +55,8 @@ pub enum SimCmd {
         rollouts: NonZeroUsize,
         /// `expert` (privileged ceiling), `static` (floor), `replay:DATASET_DIR` (a demonstration
         /// dataset's actions open-loop; with `--task all`, `{task}` in the path is replaced by each
-        /// task's name), or `ws://HOST:PORT` (an openpi-style policy server).
+        /// task's name), `checkpoint:DIR` (a Stage II checkpoint, in process) or `ws://HOST:PORT`
+        /// (an openpi-style policy server).
         #[arg(long, default_value = "expert")]
         policy: String,
         /// Chunk rows executed before querying again (the paper: one chunk of 32).
@@ -125,7 +126,17 @@ fn eval(tasks: TaskSet, rollouts: usize, policy: &str, replan_every: usize, out:
             bar.set_prefix(format!("{} / {name}", t.name()));
             bar.set_position(n as u64);
         };
-        summaries.push(evaluate_policy(t, rollouts, policy, replan_every, out, video, &progress).with_context(|| format!("{} with {policy}", t.name()))?);
+        let summary = match policy.strip_prefix("checkpoint:") {
+            // A Stage II checkpoint, in process: it sees the image, the motion history and the prompt.
+            Some(dir) => {
+                let encoder = wbwam_text::bert::BertEncoder::load_or_fetch(None).context("loading the text encoder (`wbwam text fetch`)")?;
+                let stage2 = wbwam_stage2::policy::Stage2Policy::load(Path::new(dir), Box::new(encoder), 4, 0).with_context(|| format!("loading {dir}"))?;
+                let options = EvalOptions { replan_every, video, images: true };
+                evaluate_agent(t, rollouts, Box::new(PolicyAgent::new(stage2)), "stage2", options, out, &progress)
+            }
+            None => evaluate_policy(t, rollouts, policy, replan_every, out, video, &progress),
+        };
+        summaries.push(summary.with_context(|| format!("{} with {policy}", t.name()))?);
         bar.finish_and_clear();
     }
     print!("{}", summary_table(&summaries));

@@ -72,6 +72,15 @@ pub enum PolicyError {
         message: String,
     },
 
+    /// An in-process policy could not answer an observation.
+    #[error("policy {policy}: {message}")]
+    Local {
+        /// The policy's name.
+        policy: String,
+        /// What went wrong.
+        message: String,
+    },
+
     /// The server closed the connection (its close code and reason, when it gave them).
     #[error("the policy server at {url} closed the connection: {reason}")]
     Closed {

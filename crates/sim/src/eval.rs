@@ -500,11 +500,28 @@ pub fn summary_table(rows: &[TaskSummary]) -> String {
 /// `task`: one egocentric MP4 per rollout in `out/TASK/` when `video`, and `rollouts-POLICY.json`
 /// there; returns the task's summary. `progress` gets the policy's name and the rollouts done.
 pub fn evaluate_policy(task: TaskKind, rollouts: usize, spec: &str, replan_every: usize, out: &Path, video: bool, progress: &dyn Fn(&str, usize)) -> Result<TaskSummary, EvalError> {
+    let (agent, name) = agent_from_spec(task, spec)?;
+    evaluate_agent(task, rollouts, agent, &name, EvalOptions { replan_every, video, images: video }, out, progress)
+}
+
+/// How [`evaluate_agent`] runs.
+#[derive(Clone, Copy, Debug)]
+pub struct EvalOptions {
+    /// Control steps executed from each chunk before the next query.
+    pub replan_every: usize,
+    /// Write one egocentric MP4 per rollout.
+    pub video: bool,
+    /// Render the egocentric camera for the agent (a vision policy needs it).
+    pub images: bool,
+}
+
+/// [`evaluate_policy`] for an agent built by the caller (an in-process model), named `name`.
+pub fn evaluate_agent(task: TaskKind, rollouts: usize, mut agent: Box<dyn Agent>, name: &str, options: EvalOptions, out: &Path, progress: &dyn Fn(&str, usize)) -> Result<TaskSummary, EvalError> {
     if rollouts > crate::task::EVAL_STATES {
         return Err(EvalError::TooManyRollouts { asked: rollouts, max: crate::task::EVAL_STATES });
     }
-    let (mut agent, name) = agent_from_spec(task, spec)?;
-    let mut env = Env::new(task, if video { crate::env::ObsMode::Rgb } else { crate::env::ObsMode::State })?;
+    let (replan_every, video, name) = (options.replan_every, options.video, name.to_string());
+    let mut env = Env::new(task, if video || options.images { crate::env::ObsMode::Rgb } else { crate::env::ObsMode::State })?;
     let dir = out.join(task.name());
     std::fs::create_dir_all(&dir).map_err(|source| EvalError::Io { path: dir.clone(), source })?;
     let videos = video.then_some((dir.as_path(), name.as_str()));

@@ -4,6 +4,12 @@
 //! encodes them with OpenH264 into an MP4 that PyAV / ffmpeg read without our code (the LeRobot v2.1
 //! `videos/` layout and rollout videos). [`read_mp4_rgb`] decodes such a file back to RGB for checks.
 //!
+//! Video latents for Stage II ([`codec`]): the [`VideoCodec`] trait in Wan2.2-TI2V's latent geometry
+//! (first frame alone, then groups of 4; 16 x 16 spatial compression; 48 channels), the built-in
+//! linear [`PcaCodec`] fitted on demonstration frames ([`fit_from_demos`]), its per-frame slot
+//! projections for samples starting at any frame, and [`resize_rgb_area`], the one resize to the
+//! codec's size.
+//!
 //! Stream layout written (and relied on by the reader):
 //! * one `avc1` video track, H.264 constrained baseline, 4:2:0 8-bit (`yuv420p`), BT.601 limited range
 //!   (the matrix OpenH264's RGB->YUV conversion uses, signalled in the SPS VUI);
@@ -14,12 +20,23 @@
 
 #![warn(missing_docs)]
 
+pub mod codec;
+mod fit;
+mod pca;
 mod reader;
+mod resize;
 mod writer;
 
 use std::path::PathBuf;
 
+pub use codec::{
+    pixel_to_unit, projection_floats_per_frame, unit_to_pixel, BasisFit, CodecError, EpisodeProjections, PcaCodec, PcaCodecConfig,
+    PcaFitStats, PcaFitter, SampleLatents, VideoCodec, ACTION_VIDEO_RATIO, FUTURE_LATENTS, GROUP_FRAMES, LATENT_CHANNELS,
+    SPATIAL_COMPRESSION,
+};
+pub use fit::{dataset_videos, fit_from_demos, heldout_count, read_frames_resized, DatasetVideos, FitReport, PooledError, Reconstruction};
 pub use reader::{read_mp4_rgb, DecodedVideo};
+pub use resize::resize_rgb_area;
 pub use writer::{Mp4Writer, VideoSummary};
 
 /// Codec name as ffmpeg / PyAV report it (`stream.codec_context.name`).

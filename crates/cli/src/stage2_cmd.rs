@@ -1,0 +1,93 @@
+//! `wbwam video fit`, `wbwam posttrain`: Stage II commands.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use wbwam_adapter::checkpoint::AdapterCheckpoint;
+use wbwam_stage2::config::Stage2Config;
+use wbwam_stage2::data::Demos;
+use wbwam_stage2::train::{posttrain, Event};
+use wbwam_text::bert::BertEncoder;
+use wbwam_video::codec::{PcaCodec, PcaCodecConfig};
+
+/// `wbwam video ...`
+#[derive(Subcommand)]
+pub enum VideoCmd {
+    /// Fit the linear video codec (Wan2.2-TI2V's latent geometry, a patch PCA) on demonstration videos.
+    Fit {
+        /// LeRobot datasets written by `wbwam sim demos`.
+        #[arg(required = true)]
+        demos: Vec<PathBuf>,
+        /// Output codec file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Side of the square frames the codec takes (the demos' 224 x 224 are resized).
+        #[arg(long, default_value_t = 128)]
+        image_size: usize,
+        /// Seed of the patch sampling.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+}
+
+/// Arguments of `wbwam posttrain`.
+#[derive(Args)]
+pub struct PosttrainArgs {
+    /// The run's stage2.toml (demonstrations, codec, G_e, Stage I checkpoint, variant, optimization; see configs/).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Continue from the run's checkpoint (exactly: same losses as an uninterrupted run).
+    #[arg(long)]
+    pub resume: bool,
+}
+
+/// Runs `wbwam video ...`.
+pub fn video_cmd(cmd: VideoCmd) -> Result<()> {
+    match cmd {
+        VideoCmd::Fit { demos, out, image_size, seed } => {
+            let config = PcaCodecConfig { image_size, ..PcaCodecConfig::default() };
+            println!("fitting the video codec ({image_size} x {image_size}, 48 latent channels) on {} datasets", demos.len());
+            let (codec, report) = wbwam_video::fit_from_demos(&demos, &config, seed).context("fitting the video codec")?;
+            codec.save(&out).with_context(|| format!("writing {}", out.display()))?;
+            let r = &report;
+            println!(
+                "fitted on {} episodes ({} frames) of {} datasets in {:.0} s (read {:.0} s); held out {} episodes ({} frames): PSNR current {:.2} dB (worst frame {:.2}), 4-frame groups {:.2} dB (worst {:.2})",
+                r.train_episodes, r.train_frames, r.datasets, r.fit_seconds, r.read_seconds, r.heldout_episodes, r.heldout_frames, r.psnr_current_db, r.psnr_current_min_db, r.psnr_group_db, r.psnr_group_min_db
+            );
+            println!("explained variance: current {:.4}, groups {:.4}", codec.current_explained_variance(), codec.group_explained_variance());
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+    }
+}
+
+/// Runs `wbwam posttrain`.
+pub fn posttrain_cmd(args: &PosttrainArgs) -> Result<()> {
+    let config = Stage2Config::load(&args.config)?;
+    let codec = PcaCodec::load(&config.data.codec).context("loading the video codec (`wbwam video fit`)")?;
+    let adapter = AdapterCheckpoint::load(&config.data.adapter).context("loading G_e (`wbwam adapter train`)")?;
+    let encoder = BertEncoder::load_or_fetch(None).context("loading the text encoder (`wbwam text fetch`)")?;
+    let bar = crate::bar(0, "loading demonstrations [{bar:30}] {pos}/{len} episodes (eta {eta})");
+    let demos = Demos::load(&config.data.demos, &codec, &adapter, &encoder, config.data.fraction, config.data.heldout, config.data.stride, &|done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    let frames: usize = demos.episodes.iter().map(|e| e.frames).sum();
+    println!("demonstrations: {} episodes ({} frames) of {} tasks, {} instructions", demos.episodes.len(), frames, demos.tasks.len(), demos.instructions.len());
+    let t = &config.train;
+    let bar = crate::bar(t.steps, "posttrain [{bar:30}] {pos}/{len} steps {msg} (eta {eta})");
+    let summary = posttrain(&config, &demos, codec, adapter, args.resume, &mut |e| match e {
+        Event::Step(r) => {
+            bar.set_position(r.step);
+            let l = |k: &str| r.extra.get(k).copied().unwrap_or(f64::NAN);
+            bar.set_message(format!("loss {:.3} (v {:.3} m {:.3} a {:.3}) {:.2} steps/s", r.loss, l("loss/video"), l("loss/motion"), l("loss/action"), r.steps_per_s));
+        }
+        Event::Heldout(h) => bar.suspend(|| println!("  {}", h.summary())),
+        Event::Checkpoint(_) => {}
+    })?;
+    bar.finish_and_clear();
+    println!("posttrain: {} steps in {:.0} s, final loss {:.4}, checkpoint {}", summary.steps, summary.seconds, summary.final_loss, summary.checkpoint.display());
+    Ok(())
+}

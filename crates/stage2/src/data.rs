@@ -1,0 +1,245 @@
+//! The demonstrations as Stage II reads them: per episode the 30 Hz states, the actions
+//! (z-scored with the datasets' stats), the motion through the frozen G_e (29 joints -> 63-D),
+//! the instruction, and the video latents of the fitted codec.
+//!
+//! Latent cache. A sample at frame `t` needs the current latent of frame `t` and the 8 group
+//! latents of frames `t+1..t+4, ..., t+29..t+32`. Samples start at every `stride`-th frame, so
+//! per episode we keep the current latent of each start frame and the group latent beginning at
+//! each frame `t + 1` of a start frame (a group beginning at `s + 1 + 4g` begins one past another
+//! start frame whenever `stride` divides 4). That is `2 x 3072 / stride` floats per frame
+//! (stride 2: 12 KB a frame, 1.9 GB for the four tasks' 158 k frames), computed once at load from
+//! the codec's per-frame slot projections (a group's latent is the sum of its frames' slot
+//! projections) and the episode then dropped frame by frame.
+
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use wbwam_adapter::checkpoint::AdapterCheckpoint;
+use wbwam_lerobot::{read_lerobot_columns, read_lerobot_info};
+use wbwam_text::{TextEmbedding, TextEncoder};
+use wbwam_video::codec::{PcaCodec, VideoCodec};
+use wbwam_video::{dataset_videos, heldout_count, read_frames_resized};
+
+use crate::{Result, Stage2Error};
+
+/// Robot joints in a state (the G1's 29); the root pose follows them.
+pub const JOINTS: usize = 29;
+/// Future latent frames of a sample (a 32-step chunk at 4 frames a latent).
+pub const FUTURE_LATENTS: usize = 8;
+
+/// Which side of the split an episode is on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Split {
+    /// Trained on.
+    Train,
+    /// Held out for the offline metrics.
+    Heldout,
+}
+
+/// One demonstration episode, loaded.
+#[derive(Clone, Debug)]
+pub struct Episode {
+    /// The dataset (task) it comes from, an index into [`Demos::tasks`].
+    pub task: usize,
+    /// Its episode index in that dataset.
+    pub index: usize,
+    /// Frames (control steps).
+    pub frames: usize,
+    /// Index into [`Demos::instructions`].
+    pub instruction: usize,
+    /// Train or held out.
+    pub split: Split,
+    /// `(frames, 36)`: the 29 joints (rad), then the root pose.
+    pub states: Vec<f32>,
+    /// `(frames, 63)`: G_e of the joints (rad, axis-angle).
+    pub motion: Vec<f32>,
+    /// `(frames, 34)`, z-scored.
+    pub actions: Vec<f32>,
+    /// `(frames.div_ceil(stride), latent)`: the current latent of each start frame.
+    current: Vec<f32>,
+    /// `(frames.div_ceil(stride), latent)`: the group latent beginning one past each start frame.
+    groups: Vec<f32>,
+    /// Per group row: made of recorded frames only.
+    groups_real: Vec<bool>,
+}
+
+/// Every demonstration of a run.
+pub struct Demos {
+    /// Dataset folders, one per task.
+    pub tasks: Vec<PathBuf>,
+    /// The episodes.
+    pub episodes: Vec<Episode>,
+    /// Distinct instructions.
+    pub instructions: Vec<String>,
+    /// Their token embeddings.
+    pub embeddings: Vec<TextEmbedding>,
+    /// The 34 action names (`info.json`).
+    pub action_names: Vec<String>,
+    /// Action mean and std (the datasets' `norm_stats.json`, pooled over tasks by frame count).
+    pub action_mean: Vec<f32>,
+    /// See `action_mean`.
+    pub action_std: Vec<f32>,
+    /// Samples start at every `stride`-th frame.
+    pub stride: usize,
+    /// Floats of one latent `(48, h, w)`.
+    pub latent_len: usize,
+}
+
+/// One sample's video: `(1 + 8, latent)` standardized latents and which future ones are real.
+pub struct SampleVideo<'a> {
+    /// The current latent.
+    pub current: &'a [f32],
+    /// The 8 future latents, each `latent` floats.
+    pub future: Vec<&'a [f32]>,
+    /// Per future latent: made of recorded frames only.
+    pub real: Vec<bool>,
+}
+
+fn data_err(path: &Path, message: impl Into<String>) -> Stage2Error {
+    Stage2Error::Data { path: path.to_path_buf(), message: message.into() }
+}
+
+/// `norm_stats.json` (openpi's layout): the actions' mean and std.
+fn action_stats(root: &Path) -> Result<(Vec<f32>, Vec<f32>)> {
+    let path = root.join("meta").join("norm_stats.json");
+    let text = std::fs::read_to_string(&path).map_err(|source| Stage2Error::Io { path: path.clone(), source })?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| data_err(&path, e.to_string()))?;
+    let get = |k: &str| -> Result<Vec<f32>> {
+        v["norm_stats"]["actions"][k].as_array().map(|a| a.iter().filter_map(|x| x.as_f64()).map(|x| x as f32).collect()).ok_or_else(|| data_err(&path, format!("no norm_stats.actions.{k}")))
+    };
+    Ok((get("mean")?, get("std")?))
+}
+
+/// The `meta/episodes.jsonl` lines: episode index -> instruction.
+fn instructions_of(root: &Path) -> Result<Vec<(usize, String)>> {
+    let path = root.join("meta").join("episodes.jsonl");
+    let text = std::fs::read_to_string(&path).map_err(|source| Stage2Error::Io { path: path.clone(), source })?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            let v: serde_json::Value = serde_json::from_str(l).map_err(|e| data_err(&path, format!("line {}: {e}", i + 1)))?;
+            let index = v["episode_index"].as_u64().ok_or_else(|| data_err(&path, format!("line {}: no episode_index", i + 1)))? as usize;
+            let task = v["tasks"][0].as_str().ok_or_else(|| data_err(&path, format!("line {}: no tasks[0]", i + 1)))?;
+            Ok((index, task.to_string()))
+        })
+        .collect()
+}
+
+impl Demos {
+    /// Loads every dataset: the last `heldout` fraction of each task's episodes is held out (the
+    /// codec's split), and of the rest the first `fraction` is kept. `progress(done, total)`
+    /// after each episode.
+    #[allow(clippy::too_many_arguments)]
+    pub fn load(dirs: &[PathBuf], codec: &PcaCodec, adapter: &AdapterCheckpoint, encoder: &dyn TextEncoder, fraction: f64, heldout: f64, stride: usize, progress: &(dyn Fn(usize, usize) + Sync)) -> Result<Demos> {
+        let side = codec.image_size();
+        let latent_len: usize = codec.latent_shape().iter().product();
+        let mut jobs = vec![];
+        let (mut mean, mut var, mut weight) = (vec![0.0f64; 34], vec![0.0f64; 34], 0.0f64);
+        let mut action_names = vec![];
+        let mut instructions: Vec<String> = vec![];
+        for (task, dir) in dirs.iter().enumerate() {
+            let info = read_lerobot_info(dir)?;
+            let videos = dataset_videos(dir, None)?;
+            let text = instructions_of(dir)?;
+            let (m, s) = action_stats(dir)?;
+            let n = videos.episodes.len();
+            let held = heldout_count(n, heldout);
+            let kept = (((n - held) as f64 * fraction).round() as usize).max(1);
+            for (k, (index, mp4)) in videos.episodes.iter().enumerate() {
+                let split = if k >= n - held { Split::Heldout } else if k < kept { Split::Train } else { continue };
+                let instruction = text.iter().find(|(i, _)| i == index).map(|(_, t)| t.clone()).ok_or_else(|| data_err(dir, format!("episode {index} has no line in meta/episodes.jsonl")))?;
+                let id = instructions.iter().position(|t| *t == instruction).unwrap_or_else(|| {
+                    instructions.push(instruction.clone());
+                    instructions.len() - 1
+                });
+                jobs.push((task, *index, split, id, info.episode_path(*index)?, mp4.clone(), info.state_names.clone()));
+            }
+            // Pooled stats: each task weighs by its episodes (the datasets are of similar length).
+            let w = n as f64;
+            for j in 0..34.min(m.len()) {
+                mean[j] += w * m[j] as f64;
+                var[j] += w * ((s[j] as f64).powi(2) + (m[j] as f64).powi(2));
+            }
+            weight += w;
+            if action_names.is_empty() {
+                action_names = read_action_names(dir)?;
+            }
+        }
+        let action_mean: Vec<f32> = mean.iter().map(|m| (m / weight) as f32).collect();
+        let action_std: Vec<f32> = var.iter().zip(&mean).map(|(v, m)| ((v / weight - (m / weight).powi(2)).max(0.0).sqrt() as f32).max(1e-3)).collect();
+        let done = std::sync::atomic::AtomicUsize::new(0);
+        let total = jobs.len();
+        let episodes: Vec<Episode> = jobs
+            .into_par_iter()
+            .map(|(task, index, split, instruction, parquet, mp4, names)| {
+                let cols = read_lerobot_columns(&parquet)?;
+                let column = |key: &str| cols.float32.get(key).cloned().ok_or_else(|| data_err(&parquet, format!("no float column {key}")));
+                let (sd, states) = column("observation.state")?;
+                let (ad, mut actions) = column("action")?;
+                let frames = cols.rows;
+                if sd != names.len() || ad != 34 || states.len() != frames * sd || actions.len() != frames * ad {
+                    return Err(data_err(&parquet, format!("state {sd}-D, action {ad}-D over {frames} rows: not the G1 suite's 36 and 34")));
+                }
+                let joints: Vec<f32> = states.chunks_exact(sd).flat_map(|r| r[..JOINTS].to_vec()).collect();
+                let motion = adapter.apply_named(&names[..JOINTS], &joints).map_err(|e| data_err(&parquet, e.to_string()))?;
+                for row in actions.chunks_exact_mut(34) {
+                    for j in 0..34 {
+                        row[j] = (row[j] - action_mean[j]) / action_std[j];
+                    }
+                }
+                let images = read_frames_resized(&mp4, side)?;
+                if images.len() != frames {
+                    return Err(data_err(&mp4, format!("{} video frames for {frames} rows", images.len())));
+                }
+                let proj = codec.project_episode(&images)?;
+                drop(images);
+                let starts: Vec<usize> = (0..frames).step_by(stride).collect();
+                let (mut current, mut groups, mut groups_real) = (Vec::with_capacity(starts.len() * latent_len), Vec::with_capacity(starts.len() * latent_len), vec![]);
+                for &t in &starts {
+                    let s = codec.sample_latents(&proj, t, 1)?;
+                    current.extend_from_slice(&s.latents[..latent_len]);
+                    groups.extend_from_slice(&s.latents[latent_len..]);
+                    groups_real.push(s.real[1]);
+                }
+                progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1, total);
+                Ok(Episode { task, index, frames, instruction, split, states, motion, actions, current, groups, groups_real })
+            })
+            .collect::<Result<_>>()?;
+        let refs: Vec<&str> = instructions.iter().map(String::as_str).collect();
+        let embeddings = encoder.encode(&refs)?;
+        Ok(Demos { tasks: dirs.to_vec(), episodes, instructions, embeddings, action_names, action_mean, action_std, stride, latent_len })
+    }
+
+    /// The `(episode, start frame)` samples of a split, in order.
+    pub fn samples(&self, split: Split) -> Vec<(usize, usize)> {
+        self.episodes.iter().enumerate().filter(|(_, e)| e.split == split).flat_map(|(i, e)| (0..e.frames).step_by(self.stride).map(move |t| (i, t))).collect()
+    }
+
+    /// The video of the sample at frame `t` of episode `e` (`t` a start frame).
+    pub fn video(&self, e: usize, t: usize) -> SampleVideo<'_> {
+        let ep = &self.episodes[e];
+        let (len, rows) = (self.latent_len, ep.groups_real.len());
+        debug_assert!(t.is_multiple_of(self.stride));
+        let row = t / self.stride;
+        let current = &ep.current[row * len..(row + 1) * len];
+        let (mut future, mut real) = (vec![], vec![]);
+        for g in 0..FUTURE_LATENTS {
+            // The group beginning at t + 1 + 4g begins one past start frame t + 4g.
+            let r = row + 4 * g / self.stride;
+            let valid = r < rows && (t + 4 * g) < ep.frames;
+            let r = r.min(rows - 1);
+            future.push(&ep.groups[r * len..(r + 1) * len]);
+            real.push(valid && ep.groups_real[r]);
+        }
+        SampleVideo { current, future, real }
+    }
+}
+
+/// The action names of a dataset's `info.json`.
+fn read_action_names(root: &Path) -> Result<Vec<String>> {
+    let path = root.join("meta").join("info.json");
+    let text = std::fs::read_to_string(&path).map_err(|source| Stage2Error::Io { path: path.clone(), source })?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| data_err(&path, e.to_string()))?;
+    v["features"]["action"]["names"].as_array().map(|a| a.iter().filter_map(|n| n.as_str().map(str::to_string)).collect()).ok_or_else(|| data_err(&path, "no features.action.names"))
+}

@@ -1,0 +1,193 @@
+//! The Stage II policy: what the paper's model sees at deployment, and nothing else.
+//!
+//! ```text
+//! prompt         -> the Stage I text encoder (cached per instruction)
+//! image (224^2)  -> resized to the codec's size -> the current latent V0
+//! 16 states      -> their 29 joints -> G_e (frozen) -> the motion history, normalized
+//! V0             -> every layer once (its keys and values cached), V1:H never computed
+//! motion, action -> 4 Euler steps from N(0, 1) on each stream's shifted grid, joined to V0's cache
+//! actions        -> un-z-scored: a 32 x 34 chunk
+//! ```
+//!
+//! The starting noise of query `q` of episode `e` comes from a generator seeded by
+//! `(seed, e, q)`, so a rollout replays exactly. No raw robot state beyond the joints' motion
+//! history reaches the model.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::time::Instant;
+
+use wbwam_engine::params::ParamStore;
+use wbwam_models::action_expert::ActionInputs;
+use wbwam_models::flow;
+use wbwam_models::init::InitRng;
+use wbwam_models::motion_expert::{MotionInputs, TextInputs};
+use wbwam_models::wam::{WamActs, WorldActionModel};
+use wbwam_policy::{ActionChunk, Observation, Policy, PolicyError, PolicyMetadata};
+use wbwam_text::{TextEmbedding, TextEncoder};
+use wbwam_video::codec::{PcaCodec, VideoCodec};
+
+use crate::batch::{FUTURE, HISTORY, STEPS};
+use crate::checkpoint::{self, ActionStats};
+use crate::data::JOINTS;
+use crate::Result;
+
+/// Where one query's time went, milliseconds.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct QueryTiming {
+    /// Encoding the instruction (0 when cached).
+    pub prompt_ms: f64,
+    /// Resizing and encoding the image into V0.
+    pub image_ms: f64,
+    /// G_e over the 16 history states.
+    pub adapter_ms: f64,
+    /// The text projections and V0 through every layer.
+    pub prefill_ms: f64,
+    /// Each Euler step (motion and action over V0's cache).
+    pub steps_ms: Vec<f64>,
+    /// The whole query.
+    pub total_ms: f64,
+}
+
+/// A Stage II checkpoint served as a closed-loop policy.
+pub struct Stage2Policy {
+    model: WorldActionModel,
+    store: ParamStore,
+    normalizer: wbwam_stage1::batch::Normalizer,
+    actions: ActionStats,
+    codec: PcaCodec,
+    adapter: wbwam_adapter::checkpoint::AdapterCheckpoint,
+    encoder: Box<dyn TextEncoder>,
+    prompts: HashMap<String, TextEmbedding>,
+    joint_names: Vec<String>,
+    shifts: [f32; 3],
+    steps: usize,
+    seed: u64,
+    episode: u64,
+    query: u64,
+    acts: WamActs,
+    metadata: PolicyMetadata,
+    /// The last query's timing.
+    pub timing: QueryTiming,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+impl Stage2Policy {
+    /// The policy of the checkpoint `dir`, with `encoder` for the prompts, `steps` Euler steps
+    /// (the paper's 4) and the noise seed.
+    pub fn load(dir: &Path, encoder: Box<dyn TextEncoder>, steps: usize, seed: u64) -> Result<Stage2Policy> {
+        let ck = checkpoint::load(dir)?;
+        let names = wbwam_lerobot::read_lerobot_info(&ck.config.data.demos[0]).map(|i| i.state_names).unwrap_or_default();
+        let joint_names = if names.len() >= JOINTS { names[..JOINTS].to_vec() } else { ck.adapter.joint_names().to_vec() };
+        let mut fields = serde_json::Map::new();
+        fields.insert("policy".into(), "wbwam-stage2".into());
+        fields.insert("checkpoint".into(), dir.display().to_string().into());
+        fields.insert("step".into(), ck.state.step.into());
+        fields.insert("action_horizon".into(), STEPS.into());
+        fields.insert("euler_steps".into(), steps.into());
+        Ok(Stage2Policy {
+            model: ck.model,
+            store: ck.store,
+            normalizer: ck.normalizer,
+            actions: ck.actions,
+            codec: ck.codec,
+            adapter: ck.adapter,
+            encoder,
+            prompts: HashMap::new(),
+            joint_names,
+            shifts: ck.config.train.shifts,
+            steps,
+            seed,
+            episode: 0,
+            query: 0,
+            acts: WamActs::default(),
+            metadata: PolicyMetadata { fields },
+            timing: QueryTiming::default(),
+        })
+    }
+
+    fn prompt(&mut self, text: &str) -> std::result::Result<TextEmbedding, PolicyError> {
+        if let Some(e) = self.prompts.get(text) {
+            return Ok(e.clone());
+        }
+        let e = self.encoder.encode(&[text]).map_err(|e| server_err(format!("text encoder: {e}")))?.remove(0);
+        self.prompts.insert(text.to_string(), e.clone());
+        Ok(e)
+    }
+}
+
+fn server_err(e: impl std::fmt::Display) -> PolicyError {
+    PolicyError::Local { policy: "wbwam-stage2".into(), message: e.to_string() }
+}
+
+impl Policy for Stage2Policy {
+    fn metadata(&self) -> &PolicyMetadata {
+        &self.metadata
+    }
+
+    fn reset(&mut self) {
+        self.episode += 1;
+        self.query = 0;
+    }
+
+    fn infer(&mut self, obs: &Observation) -> std::result::Result<ActionChunk, PolicyError> {
+        let start = Instant::now();
+        let mut timing = QueryTiming::default();
+        let t = Instant::now();
+        let text = self.prompt(&obs.prompt)?;
+        timing.prompt_ms = ms(t);
+
+        let t = Instant::now();
+        let image = obs.image.as_ref().ok_or_else(|| server_err("the Stage II policy needs the egocentric image"))?;
+        let side = self.codec.image_size();
+        let frame = wbwam_video::resize_rgb_area(&image.data, image.width, image.height, side, side);
+        let current = self.codec.encode_current(&frame).map_err(server_err)?;
+        timing.image_ms = ms(t);
+
+        let t = Instant::now();
+        obs.check_history()?;
+        if obs.state.len() < JOINTS {
+            return Err(server_err(format!("a state of {} values has no {JOINTS} joints", obs.state.len())));
+        }
+        let joints: Vec<f32> = obs.state_history.iter().flat_map(|s| s[..JOINTS].to_vec()).collect();
+        let mut history = self.adapter.apply_named(&self.joint_names, &joints).map_err(server_err)?;
+        debug_assert_eq!(history.len(), HISTORY * 63);
+        self.normalizer.normalize_history(&mut history);
+        timing.adapter_ms = ms(t);
+
+        let t = Instant::now();
+        let p = self.store.values();
+        let mask = vec![true; text.len];
+        self.model.encode_text(p, &TextInputs { tokens: &text.tokens, mask: &mask, len: text.len }, 1, &mut self.acts);
+        self.model.prefill(p, 1, &current, &mut self.acts);
+        timing.prefill_ms = ms(t);
+
+        let mut rng = InitRng::new(self.seed ^ (self.episode << 32) ^ self.query.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        self.query += 1;
+        let (mut motion, mut action) = (vec![0.0f32; FUTURE * 63], vec![0.0f32; STEPS * 34]);
+        rng.normal(&mut motion, 1.0);
+        rng.normal(&mut action, 1.0);
+        let (grid_m, grid_a) = (flow::shifted_euler_grid(self.steps, self.shifts[1]), flow::shifted_euler_grid(self.steps, self.shifts[2]));
+        for i in 0..self.steps {
+            let t = Instant::now();
+            let (sm, sa) = ([grid_m[i]], [grid_a[i]]);
+            let mi = MotionInputs { batch: 1, history: &history, noisy_future: &motion, sigma: &sm };
+            self.model.denoise(p, Some(&mi), &ActionInputs { batch: 1, noisy_actions: &action, sigma: &sa }, &mut self.acts);
+            let (dm, da) = (grid_m[i + 1] - grid_m[i], grid_a[i + 1] - grid_a[i]);
+            motion.iter_mut().zip(self.acts.motion.velocity()).for_each(|(x, v)| *x += dm * v);
+            action.iter_mut().zip(self.acts.action.velocity()).for_each(|(x, v)| *x += da * v);
+            timing.steps_ms.push(ms(t));
+        }
+        for row in action.chunks_exact_mut(34) {
+            for j in 0..34 {
+                row[j] = row[j] * self.actions.std[j] + self.actions.mean[j];
+            }
+        }
+        timing.total_ms = ms(start);
+        self.timing = timing;
+        ActionChunk::new(STEPS, 34, action)
+    }
+}
