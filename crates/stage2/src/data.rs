@@ -63,6 +63,44 @@ pub struct Episode {
     groups_real: Vec<bool>,
 }
 
+/// What an episode is besides its video.
+pub struct EpisodeParts {
+    /// See [`Episode::task`].
+    pub task: usize,
+    /// See [`Episode::index`].
+    pub index: usize,
+    /// See [`Episode::instruction`].
+    pub instruction: usize,
+    /// See [`Episode::split`].
+    pub split: Split,
+    /// `(frames, 36)`.
+    pub states: Vec<f32>,
+    /// `(frames, 63)`.
+    pub motion: Vec<f32>,
+    /// `(frames, 34)`, z-scored.
+    pub actions: Vec<f32>,
+}
+
+impl Episode {
+    /// An episode from its parts and its frames (at the codec's size): the latent cache of the
+    /// start frames every `stride`.
+    pub fn new(parts: EpisodeParts, images: &[Vec<u8>], codec: &PcaCodec, stride: usize) -> Result<Episode> {
+        let frames = images.len();
+        let latent_len: usize = codec.latent_shape().iter().product();
+        let proj = codec.project_episode(images)?;
+        let starts = frames.div_ceil(stride);
+        let (mut current, mut groups, mut groups_real) = (Vec::with_capacity(starts * latent_len), Vec::with_capacity(starts * latent_len), Vec::with_capacity(starts));
+        for t in (0..frames).step_by(stride) {
+            let s = codec.sample_latents(&proj, t, 1)?;
+            current.extend_from_slice(&s.latents[..latent_len]);
+            groups.extend_from_slice(&s.latents[latent_len..]);
+            groups_real.push(s.real[1]);
+        }
+        let EpisodeParts { task, index, instruction, split, states, motion, actions } = parts;
+        Ok(Episode { task, index, frames, instruction, split, states, motion, actions, current, groups, groups_real })
+    }
+}
+
 /// Every demonstration of a run.
 pub struct Demos {
     /// Dataset folders, one per task.
@@ -192,18 +230,10 @@ impl Demos {
                 if images.len() != frames {
                     return Err(data_err(&mp4, format!("{} video frames for {frames} rows", images.len())));
                 }
-                let proj = codec.project_episode(&images)?;
+                let episode = Episode::new(EpisodeParts { task, index, instruction, split, states, motion, actions }, &images, codec, stride)?;
                 drop(images);
-                let starts: Vec<usize> = (0..frames).step_by(stride).collect();
-                let (mut current, mut groups, mut groups_real) = (Vec::with_capacity(starts.len() * latent_len), Vec::with_capacity(starts.len() * latent_len), vec![]);
-                for &t in &starts {
-                    let s = codec.sample_latents(&proj, t, 1)?;
-                    current.extend_from_slice(&s.latents[..latent_len]);
-                    groups.extend_from_slice(&s.latents[latent_len..]);
-                    groups_real.push(s.real[1]);
-                }
                 progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1, total);
-                Ok(Episode { task, index, frames, instruction, split, states, motion, actions, current, groups, groups_real })
+                Ok(episode)
             })
             .collect::<Result<_>>()?;
         let refs: Vec<&str> = instructions.iter().map(String::as_str).collect();

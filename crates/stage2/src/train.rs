@@ -71,12 +71,15 @@ impl HeldoutReport {
 /// What the loop reports as it goes.
 pub type Event<'a> = LoopEvent<'a, HeldoutReport>;
 
-/// The joint model's config for a run: the presets, the Stage I Motion Expert's sizes, the
-/// codec's latent size, the variant's attention pattern.
+/// The joint model's config for a run: the Stage I Motion Expert's sizes fix every expert's depth
+/// and heads (and, as Wan's q is `Linear(D, D)`, the Video Expert's width); the presets give the
+/// rest; the codec gives the latent; the variant gives the attention pattern.
 pub fn wam_config(config: &Stage2Config, motion: wbwam_models::motion_expert::MotionExpertConfig, codec: &PcaCodec) -> Result<WamConfig> {
     let unknown = |field: &str, name: &str| Stage2Error::Config { path: "[model]".into(), message: format!("model.{field}: unknown preset {name:?}") };
     let mut video = VideoExpertConfig::preset(&config.model.video).ok_or_else(|| unknown("video", &config.model.video))?;
     let mut action = ActionExpertConfig::preset(&config.model.action).ok_or_else(|| unknown("action", &config.model.action))?;
+    (video.depth, video.heads, video.head_dim, video.dim) = (motion.depth, motion.heads, motion.head_dim, motion.heads * motion.head_dim);
+    (action.depth, action.heads, action.head_dim) = (motion.depth, motion.heads, motion.head_dim);
     video.text_dim = motion.text_dim;
     action.text_dim = motion.text_dim;
     action.first_position = motion.history;
