@@ -72,6 +72,9 @@ enum Command {
     Video(stage2_cmd::VideoCmd),
     /// Stage II: post-train the Video, Motion and Action experts on the simulated demonstrations.
     Posttrain(stage2_cmd::PosttrainArgs),
+    /// Stage II checkpoints as policies: query latency.
+    #[command(subcommand)]
+    Policy(stage2_cmd::PolicyCmd),
     /// Robot models: joint table and body tree.
     #[command(subcommand)]
     Robot(robot_cmd::RobotCmd),
@@ -322,6 +325,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Study(cmd) => stage1_cmd::study_cmd(&cmd),
         Command::Video(cmd) => stage2_cmd::video_cmd(cmd),
         Command::Posttrain(args) => stage2_cmd::posttrain_cmd(&args),
+        Command::Policy(cmd) => stage2_cmd::policy_cmd(cmd),
         Command::Robot(cmd) => robot_cmd::run(cmd),
         Command::Retarget(args) => retarget_cmd::run(&args),
         Command::Adapter(cmd) => adapter_cmd::run(cmd),

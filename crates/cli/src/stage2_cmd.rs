@@ -31,6 +31,21 @@ pub enum VideoCmd {
     },
 }
 
+/// `wbwam policy ...`
+#[derive(Subcommand)]
+pub enum PolicyCmd {
+    /// Time one query of a Stage II checkpoint on a demonstration frame, part by part, with its FLOPs
+    /// and those of the full-size model.
+    Latency {
+        /// Checkpoint directory (RUN/checkpoint).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Queries timed (after one warm-up).
+        #[arg(long, default_value_t = 20)]
+        queries: usize,
+    },
+}
+
 /// Arguments of `wbwam posttrain`.
 #[derive(Args)]
 pub struct PosttrainArgs {
@@ -90,4 +105,29 @@ pub fn posttrain_cmd(args: &PosttrainArgs) -> Result<()> {
     bar.finish_and_clear();
     println!("posttrain: {} steps in {:.0} s, final loss {:.4}, checkpoint {}", summary.steps, summary.seconds, summary.final_loss, summary.checkpoint.display());
     Ok(())
+}
+
+/// Runs `wbwam policy ...`.
+pub fn policy_cmd(cmd: PolicyCmd) -> Result<()> {
+    match cmd {
+        PolicyCmd::Latency { checkpoint, queries } => {
+            let config = wbwam_stage2::checkpoint::load_config(&checkpoint)?;
+            let encoder = BertEncoder::load_or_fetch(None).context("loading the text encoder (`wbwam text fetch`)")?;
+            let mut policy = wbwam_stage2::policy::Stage2Policy::load(&checkpoint, Box::new(encoder), 4, 0)?;
+            let obs = wbwam_stage2::policy::demo_observation(&config.data.demos[0], 0, 60)?;
+            let r = policy.latency(&obs, queries)?;
+            let m = &r.mean;
+            let steps: Vec<String> = m.steps_ms.iter().map(|s| format!("{s:.1}")).collect();
+            println!(
+                "one query ({} queries, {} V0 tokens): {:.1} ms = prompt {:.2} (cached) + image {:.2} + G_e {:.2} + V0 prefill {:.1} + Euler steps [{}] ms",
+                r.queries, r.current_tokens, m.total_ms, m.prompt_ms, m.image_ms, m.adapter_ms, m.prefill_ms, steps.join(", ")
+            );
+            println!("{:.2} GFLOP per query at this size ({} parameters); CPU: {}", r.flops / 1e9, policy.model_config().param_count(), wbwam_engine::simd::cpu_model());
+            let full = wbwam_models::wam::WamConfig::full_size();
+            for (label, tokens) in [("224 x 224 camera (49 V0 tokens)", 49), ("704 x 1280 (880 V0 tokens)", 880)] {
+                println!("full size ({} parameters), {label}: {:.1} TFLOP per query", full.param_count(), full.query_flops(tokens, 32, 4) / 1e12);
+            }
+            Ok(())
+        }
+    }
 }

@@ -170,6 +170,19 @@ impl WamConfig {
         }
     }
 
+    /// The paper's full size: Wan2.2-TI2V-5B beside the `paper` Motion Expert (30 blocks, 24 x 128
+    /// heads) and an Action Expert of its size, reading umT5-XXL's 4096-d text.
+    pub fn full_size() -> WamConfig {
+        let motion = MotionExpertConfig::preset("paper").expect("preset");
+        WamConfig {
+            video: VideoExpertConfig::preset("wan2.2-ti2v-5b").expect("preset"),
+            action: ActionExpertConfig { text_dim: motion.text_dim, ..ActionExpertConfig::preset("paper").expect("preset") },
+            motion: Some(motion),
+            latent: LatentShape { height: 14, width: 14, future_frames: 8 },
+            attention: AttentionPattern::paper(),
+        }
+    }
+
     /// The streams of this model, in token order.
     pub fn streams(&self) -> Vec<Stream> {
         Stream::ALL.into_iter().filter(|s| *s != Stream::Motion || self.motion.is_some()).collect()
@@ -203,6 +216,33 @@ impl WamConfig {
             return bad("latent", format!("a {} x {} latent does not split into {:?} patches (one latent frame per token frame)", self.latent.height, self.latent.width, v.patch));
         }
         self.attention.validate(&self.streams())
+    }
+
+    /// Floating-point operations of one deployment query (2 per multiply-add of the matrix
+    /// products, attention included; norms and activations left out): V0's `current_tokens`
+    /// through every video layer once, then `euler_steps` steps of motion and action over V0's
+    /// cached keys; every expert's cross-attention over `text_tokens` (the video expert's over
+    /// its `text_len`, as Wan pads).
+    pub fn query_flops(&self, current_tokens: usize, text_tokens: usize, euler_steps: usize) -> f64 {
+        // One block: n query rows, m keys, l text tokens; width d, inner i, FFN f.
+        let block = |n: f64, m: f64, l: f64, d: f64, i: f64, f: f64| 2.0 * (4.0 * n * d * i + 2.0 * n * m * i + 2.0 * n * d * i + 2.0 * n * l * i + 2.0 * l * d * i + 2.0 * n * d * f);
+        let v = &self.video;
+        let n0 = current_tokens as f64;
+        let patch = 2.0 * n0 * (v.in_channels * v.patch_cells() * v.dim) as f64;
+        let prefill = patch + v.depth as f64 * block(n0, n0, v.text_len as f64, v.dim as f64, v.dim as f64, v.ffn_dim as f64);
+        let a = &self.action;
+        let l = text_tokens as f64;
+        let mut step = 0.0;
+        let mut active = a.steps as f64;
+        let mut experts = vec![(a.steps as f64, a.dim, a.heads * a.head_dim, a.ffn_dim, a.depth, a.action_dim)];
+        if let Some(m) = &self.motion {
+            active += m.tokens() as f64;
+            experts.push((m.tokens() as f64, m.dim, m.heads * m.head_dim, m.ffn_dim, m.depth, m.motion_dim));
+        }
+        for (n, d, i, f, depth, io) in experts {
+            step += depth as f64 * block(n, n0 + active, l, d as f64, i as f64, f as f64) + 2.0 * 2.0 * n * (io * d) as f64;
+        }
+        prefill + euler_steps as f64 * step
     }
 
     /// Number of trainable scalars.

@@ -233,3 +233,19 @@ fn parameter_counts() {
     assert_eq!(store.len(), c.param_count());
     println!("cpu preset: {} parameters", c.param_count());
 }
+
+#[test]
+fn query_flops_count_the_products_of_one_block_by_hand() {
+    // One block per expert, no motion: V0 of 4 tokens, 8 action steps; widths 2, inner 2, FFN 4.
+    let mut c = config();
+    c.motion = None;
+    c.attention = AttentionPattern::without_motion();
+    c.video = VideoExpertConfig { in_channels: 1, out_channels: 1, patch: [1, 1, 1], dim: 2, depth: 1, heads: 1, head_dim: 2, ffn_dim: 4, text_len: 3, ..c.video };
+    c.action = ActionExpertConfig { steps: 8, action_dim: 1, dim: 2, depth: 1, heads: 1, head_dim: 2, ffn_dim: 4, ..c.action };
+    // video: patch 4*1*2 = 8 MACs; block: qkvo 4*4*2*2 = 64, scores+PV 2*4*4*2 = 64, cross q,o 2*4*2*2 = 32,
+    // cross scores+PV 2*4*3*2 = 48, text k,v 2*3*2*2 = 24, FFN 2*4*2*4 = 64: 296 MACs.
+    // action (8 rows, 12 keys): qkvo 128, attention 2*8*12*2 = 384, cross q,o 64, cross attention 96,
+    // text k,v 24, FFN 128, in and out 2*8*2 = 32: 856 MACs per step.
+    let want = 2.0 * (8.0 + 296.0 + 2.0 * 856.0);
+    assert_eq!(c.query_flops(4, 3, 2), want);
+}

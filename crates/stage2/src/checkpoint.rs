@@ -133,14 +133,19 @@ fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
     serde_json::from_str(&text).map_err(|e| cerr(path, e.to_string()))
 }
 
+/// The run config saved in a checkpoint.
+pub fn load_config(dir: &Path) -> Result<Stage2Config> {
+    let path = dir.join("config.toml");
+    let text = std::fs::read_to_string(&path).map_err(|source| Stage2Error::Io { path: path.clone(), source })?;
+    toml::from_str(&text).map_err(|e| cerr(&path, e.to_string()))
+}
+
 /// Loads a checkpoint (without its optimizers: [`load_optimizers`]).
 pub fn load(dir: &Path) -> Result<Checkpoint> {
     if !dir.join("model.safetensors").is_file() {
         return Err(cerr(dir, "no model.safetensors: not a Stage II checkpoint directory"));
     }
-    let config_path = dir.join("config.toml");
-    let text = std::fs::read_to_string(&config_path).map_err(|source| Stage2Error::Io { path: config_path.clone(), source })?;
-    let config: Stage2Config = toml::from_str(&text).map_err(|e| cerr(&config_path, e.to_string()))?;
+    let config = load_config(dir)?;
     let wam: WamConfig = read_json(&dir.join("model.json"))?;
     let mut store = ParamStore::new();
     let model = WorldActionModel::new(wam, &mut store)?;

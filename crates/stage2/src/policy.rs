@@ -191,3 +191,75 @@ impl Policy for Stage2Policy {
         ActionChunk::new(STEPS, 34, action)
     }
 }
+
+/// Mean timing of one query over several, and the FLOP counts of a query.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct LatencyReport {
+    /// Queries timed (after one warm-up query, which also encodes the prompt).
+    pub queries: usize,
+    /// Mean per part, milliseconds (`steps_ms` per Euler step).
+    pub mean: QueryTiming,
+    /// FLOPs of one query of this model (`WamConfig::query_flops`).
+    pub flops: f64,
+    /// Tokens of V0 at this size.
+    pub current_tokens: usize,
+}
+
+impl Stage2Policy {
+    /// The joint model's config.
+    pub fn model_config(&self) -> &wbwam_models::wam::WamConfig {
+        &self.model.config
+    }
+
+    /// Times `queries` queries of `obs` (after one warm-up).
+    pub fn latency(&mut self, obs: &Observation, queries: usize) -> std::result::Result<LatencyReport, PolicyError> {
+        self.infer(obs)?;
+        let mut mean = QueryTiming { steps_ms: vec![0.0; self.steps], ..QueryTiming::default() };
+        for _ in 0..queries {
+            self.infer(obs)?;
+            let t = &self.timing;
+            mean.prompt_ms += t.prompt_ms;
+            mean.image_ms += t.image_ms;
+            mean.adapter_ms += t.adapter_ms;
+            mean.prefill_ms += t.prefill_ms;
+            mean.total_ms += t.total_ms;
+            mean.steps_ms.iter_mut().zip(&t.steps_ms).for_each(|(a, b)| *a += b);
+        }
+        let n = queries.max(1) as f64;
+        for v in [&mut mean.prompt_ms, &mut mean.image_ms, &mut mean.adapter_ms, &mut mean.prefill_ms, &mut mean.total_ms] {
+            *v /= n;
+        }
+        mean.steps_ms.iter_mut().for_each(|v| *v /= n);
+        let side = self.codec.latent_side();
+        let p = self.model.config.video.patch;
+        let current_tokens = (side / p[1]) * (side / p[2]);
+        let text = self.prompts.get(&obs.prompt).map_or(1, |e| e.len);
+        Ok(LatencyReport { queries, flops: self.model.config.query_flops(current_tokens, text, self.steps), mean, current_tokens })
+    }
+}
+
+/// An observation from a demonstration: frame `t` of `episode` of the LeRobot dataset `root`
+/// (its image, its 16 states up to `t`, its instruction), for timing a policy on real inputs.
+pub fn demo_observation(root: &Path, episode: usize, t: usize) -> Result<Observation> {
+    let info = wbwam_lerobot::read_lerobot_info(root)?;
+    let cols = wbwam_lerobot::read_lerobot_columns(info.episode_path(episode)?)?;
+    let err = |m: String| crate::Stage2Error::Data { path: root.to_path_buf(), message: m };
+    let (dim, states) = cols.float32.get("observation.state").cloned().ok_or_else(|| err("no observation.state".into()))?;
+    let videos = wbwam_video::dataset_videos(root, None)?;
+    let mp4 = &videos.episodes.iter().find(|(i, _)| *i == episode).ok_or_else(|| err(format!("no video of episode {episode}")))?.1;
+    let video = wbwam_video::read_mp4_rgb(mp4).map_err(|e| err(e.to_string()))?;
+    let t = t.min(cols.rows.saturating_sub(1));
+    let image = wbwam_policy::RgbImage::new(video.width as usize, video.height as usize, video.frames.get(t).cloned().ok_or_else(|| err(format!("no frame {t}")))?).map_err(|e| err(e.to_string()))?;
+    let mut history = wbwam_policy::StateHistory::new(&states[..dim]);
+    for k in 1..=t {
+        history.push(&states[k * dim..(k + 1) * dim]);
+    }
+    let text = std::fs::read_to_string(root.join("meta").join("episodes.jsonl")).map_err(|source| crate::Stage2Error::Io { path: root.join("meta/episodes.jsonl"), source })?;
+    let prompt = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v["episode_index"].as_u64() == Some(episode as u64))
+        .and_then(|v| v["tasks"][0].as_str().map(str::to_string))
+        .ok_or_else(|| err(format!("no instruction for episode {episode}")))?;
+    Ok(Observation::from_history(Some(image), &history, prompt))
+}
