@@ -182,8 +182,8 @@ impl Policy for Stage2Policy {
             timing.steps_ms.push(ms(t));
         }
         for row in action.chunks_exact_mut(34) {
-            for j in 0..34 {
-                row[j] = row[j] * self.actions.std[j] + self.actions.mean[j];
+            for ((v, s), m) in row.iter_mut().zip(&self.actions.std).zip(&self.actions.mean) {
+                *v = *v * s + m;
             }
         }
         timing.total_ms = ms(start);

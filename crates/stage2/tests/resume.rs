@@ -107,10 +107,8 @@ fn fixtures(dir: &Path) -> (Demos, Stage2Config, PcaCodec, AdapterCheckpoint) {
         .collect();
     let action_names = (0..34).map(|j| if j == 14 { "grip_left".into() } else if j == 33 { "mode".into() } else { format!("a{j}") }).collect();
     let demos = Demos { tasks: vec![dir.join("demos")], episodes, instructions, embeddings, action_names, action_mean: vec![0.0; 34], action_std: vec![1.0; 34], stride: 2, latent_len: codec.latent_shape().iter().product() };
-    let text = format!(
-        "[data]\ndemos = [\"demos\"]\ncodec = \"codec.safetensors\"\nadapter = \"adapter\"\n[model]\nstage1 = \"stage1\"\n[train]\nsteps = 6\nbatch = 4\neval_samples = 8\neval_sampled = 4\nout = \"run\"\n"
-    );
-    let config = Stage2Config::parse(&text, &dir.join("stage2.toml")).unwrap();
+    let text = "[data]\ndemos = [\"demos\"]\ncodec = \"codec.safetensors\"\nadapter = \"adapter\"\n[model]\nstage1 = \"stage1\"\n[train]\nsteps = 6\nbatch = 4\neval_samples = 8\neval_sampled = 4\nout = \"run\"\n";
+    let config = Stage2Config::parse(text, &dir.join("stage2.toml")).unwrap();
     (demos, config, codec, g_e)
 }
 
