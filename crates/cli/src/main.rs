@@ -178,7 +178,7 @@ enum MotionCmd {
     },
     /// Render a filmstrip PNG: the source skeleton beside the canonical one.
     Preview {
-        /// Input BVH.
+        /// Input BVH, or a canonical .npz (`motion convert`, `adapter apply`).
         input: PathBuf,
         #[command(flatten)]
         rig: RigArgs,
@@ -382,6 +382,16 @@ fn convert(input: &Path, rig: &RigArgs, fps: f64, out: &Path) -> Result<()> {
 }
 
 fn preview(input: &Path, rig: &RigArgs, out: &Path, columns: usize) -> Result<()> {
+    if input.extension().is_some_and(|e| e == "npz") {
+        // A canonical file (`motion convert`, `adapter apply`): the 63-D motion on the canonical skeleton.
+        let (motion, source) = wbwam_motion::npz::read_canonical_npz(input)?;
+        let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let track = wbwam_viz::canonical_track(&name, &motion, wbwam_viz::preview::CANONICAL_RGB);
+        let opts = wbwam_viz::FilmstripOptions { columns, view: wbwam_viz::View::Both, caption: format!("{name} (canonical, from {source})"), ..Default::default() };
+        save_png(&wbwam_viz::render_filmstrip(&[track], &opts)?, out)?;
+        println!("{} -> {} (canonical motion from {source})", input.display(), out.display());
+        return Ok(());
+    }
     let bvh = Bvh::read(input)?;
     let profile = match rig.profile()? {
         Some(p) => p,

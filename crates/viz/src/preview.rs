@@ -14,8 +14,8 @@ use wbwam_robot::retarget::{Retargeted, Y_UP_TO_Z_UP};
 
 use crate::{canonical_track, render_filmstrip, FilmstripOptions, Track, View, VizError};
 
-/// Colour of canonical skeletons.
-const CANONICAL_RGB: [u8; 3] = [30, 90, 200];
+/// The colour of canonical skeletons in every picture.
+pub const CANONICAL_RGB: [u8; 3] = [30, 90, 200];
 
 /// `wbwam motion preview`'s picture and what it shows.
 pub struct MotionPreview {
