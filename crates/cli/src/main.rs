@@ -75,6 +75,9 @@ enum Command {
     /// Stage II checkpoints as policies: query latency.
     #[command(subcommand)]
     Policy(stage2_cmd::PolicyCmd),
+    /// Serve a Stage II checkpoint with openpi's websocket protocol (any openpi client, `sim eval --policy
+    /// ws://...`), with GET /healthz on the same port.
+    Serve(stage2_cmd::ServeArgs),
     /// Robot models: joint table and body tree.
     #[command(subcommand)]
     Robot(robot_cmd::RobotCmd),
@@ -326,6 +329,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Video(cmd) => stage2_cmd::video_cmd(cmd),
         Command::Posttrain(args) => stage2_cmd::posttrain_cmd(&args),
         Command::Policy(cmd) => stage2_cmd::policy_cmd(cmd),
+        Command::Serve(args) => stage2_cmd::serve_cmd(&args),
         Command::Robot(cmd) => robot_cmd::run(cmd),
         Command::Retarget(args) => retarget_cmd::run(&args),
         Command::Adapter(cmd) => adapter_cmd::run(cmd),

@@ -1,10 +1,11 @@
-//! `wbwam video fit`, `wbwam posttrain`: Stage II commands.
+//! `wbwam video fit`, `wbwam posttrain`, `wbwam policy`, `wbwam serve`: Stage II commands.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use wbwam_adapter::checkpoint::AdapterCheckpoint;
+use wbwam_policy::{ActionChunk, Observation, Policy, PolicyError, PolicyMetadata, ServeOptions, Shutdown};
 use wbwam_stage2::config::Stage2Config;
 use wbwam_stage2::data::Demos;
 use wbwam_stage2::train::{posttrain, Event};
@@ -44,6 +45,29 @@ pub enum PolicyCmd {
         #[arg(long, default_value_t = 20)]
         queries: usize,
     },
+}
+
+/// Arguments of `wbwam serve`.
+#[derive(Args)]
+pub struct ServeArgs {
+    /// Checkpoint directory (RUN/checkpoint).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// TCP port of the websocket server and its health check (openpi's default is 8000).
+    #[arg(long, default_value_t = 8000)]
+    pub port: u16,
+    /// Address to listen on (0.0.0.0: every IPv4 interface; 127.0.0.1: this machine only).
+    #[arg(long, default_value = "0.0.0.0")]
+    pub host: String,
+    /// Euler steps per query (the paper's 4).
+    #[arg(long, default_value_t = 4)]
+    pub steps: usize,
+    /// Seed of the starting noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// The largest request accepted, MiB (a larger one is answered with an error).
+    #[arg(long, default_value_t = 64)]
+    pub max_message_mib: usize,
 }
 
 /// Arguments of `wbwam posttrain`.
@@ -130,4 +154,41 @@ pub fn policy_cmd(cmd: PolicyCmd) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// A Stage II policy that reports its last query's parts as `policy_timing`.
+struct Served(wbwam_stage2::policy::Stage2Policy);
+
+impl Policy for Served {
+    fn metadata(&self) -> &PolicyMetadata {
+        self.0.metadata()
+    }
+
+    fn infer(&mut self, obs: &Observation) -> std::result::Result<ActionChunk, PolicyError> {
+        self.0.infer(obs)
+    }
+
+    fn last_timing(&self) -> Option<serde_json::Map<String, serde_json::Value>> {
+        match serde_json::to_value(&self.0.timing) {
+            Ok(serde_json::Value::Object(parts)) => Some(parts),
+            _ => None,
+        }
+    }
+}
+
+/// Runs `wbwam serve`: the checkpoint behind openpi's websocket protocol until the process is stopped.
+pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
+    let encoder = BertEncoder::load_or_fetch(None).context("loading the text encoder (`wbwam text fetch`)")?;
+    let policy = wbwam_stage2::policy::Stage2Policy::load(&args.checkpoint, Box::new(encoder), args.steps, args.seed)
+        .with_context(|| format!("loading the Stage II checkpoint {}", args.checkpoint.display()))?;
+    let listener = std::net::TcpListener::bind((args.host.as_str(), args.port)).with_context(|| format!("listening on {}:{}", args.host, args.port))?;
+    let addr = listener.local_addr()?;
+    let options = ServeOptions { max_message_bytes: args.max_message_mib.saturating_mul(1 << 20), log: true, ..ServeOptions::default() };
+    println!("serving {} on ws://{addr} (openpi's websocket protocol; health check: http://{addr}/healthz)", args.checkpoint.display());
+    if addr.ip().is_unspecified() {
+        println!("listening on every interface: clients use ws://<this host's address>:{}", addr.port());
+    }
+    println!("one query at a time (connections queue for the policy); Ctrl-C stops");
+    wbwam_policy::serve(listener, &mut Served(policy), &options, &Shutdown::new()).context("serving")?;
+    Ok(())
 }

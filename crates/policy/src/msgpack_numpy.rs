@@ -336,6 +336,24 @@ pub fn to_json(value: &Value, key: &str) -> Result<serde_json::Value, PolicyErro
     })
 }
 
+/// The msgpack form of a JSON value (for metadata and timings): objects become maps with str keys,
+/// integers integers, other numbers float64. An ndarray's JSON form (see `to_json`) stays a plain map.
+pub fn from_json(value: &serde_json::Value) -> Value {
+    use serde_json::Value as Json;
+    match value {
+        Json::Null => Value::Nil,
+        Json::Bool(b) => Value::Boolean(*b),
+        Json::Number(n) => match (n.as_u64(), n.as_i64()) {
+            (Some(u), _) => Value::from(u),
+            (None, Some(i)) => Value::from(i),
+            _ => Value::F64(n.as_f64().unwrap_or(f64::NAN)),
+        },
+        Json::String(s) => Value::from(s.as_str()),
+        Json::Array(items) => Value::Array(items.iter().map(from_json).collect()),
+        Json::Object(fields) => Value::Map(fields.iter().map(|(k, v)| (Value::from(k.as_str()), from_json(v))).collect()),
+    }
+}
+
 /// A short description of a value for error messages ("an array of 2 items", "the string \"x\"").
 pub(crate) fn describe(value: &Value) -> String {
     match value {
@@ -515,6 +533,10 @@ mod tests {
                 "nested": {"k": -3},
             })
         );
+        // Back to msgpack and round again: plain JSON survives (the ndarray as its JSON form).
+        assert_eq!(to_json(&from_json(&json), "metadata").expect("json again"), json);
+        let signed = serde_json::json!({"n": -3, "big": u64::MAX, "x": 0.25, "none": null, "list": [true, "s"]});
+        assert_eq!(to_json(&from_json(&signed), "m").expect("json"), signed);
         let ext = Value::Map(vec![(Value::from("t"), Value::Ext(-1, vec![0; 4]))]);
         assert!(
             matches!(to_json(&ext, "metadata"), Err(PolicyError::UnsupportedMetadata { key, .. }) if key == "metadata.t")

@@ -150,6 +150,12 @@ pub trait Policy {
     /// The action chunk for one observation.
     fn infer(&mut self, obs: &Observation) -> Result<ActionChunk, PolicyError>;
 
+    /// Where the last `infer` spent its time, for a server's `policy_timing` (values in milliseconds, by
+    /// part); `None` (the default) if the policy does not say.
+    fn last_timing(&self) -> Option<serde_json::Map<String, serde_json::Value>> {
+        None
+    }
+
     /// Called at the start of an episode. A local hook only: the openpi wire protocol has no reset message,
     /// so a served policy ignores it.
     fn reset(&mut self) {}
