@@ -45,6 +45,9 @@ pub enum PolicyCmd {
         #[arg(long, default_value_t = 20)]
         queries: usize,
     },
+    /// One held-out sample's future latents, sampled with every stream (4 Euler steps) and decoded,
+    /// beside the real frames' (PNG).
+    Latents(LatentsArgs),
 }
 
 /// Arguments of `wbwam serve`.
@@ -68,6 +71,20 @@ pub struct ServeArgs {
     /// The largest request accepted, MiB (a larger one is answered with an error).
     #[arg(long, default_value_t = 64)]
     pub max_message_mib: usize,
+}
+
+/// Arguments of `wbwam policy latents`.
+#[derive(Args)]
+pub struct LatentsArgs {
+    /// Checkpoint directory (RUN/checkpoint).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Output PNG: the 8 predicted future latents decoded (row 1) above the real ones (row 2).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The sample's frame in the first held-out episode of the checkpoint's first dataset.
+    #[arg(long, default_value_t = 60)]
+    pub frame: usize,
 }
 
 /// Arguments of `wbwam posttrain`.
@@ -134,6 +151,7 @@ pub fn posttrain_cmd(args: &PosttrainArgs) -> Result<()> {
 /// Runs `wbwam policy ...`.
 pub fn policy_cmd(cmd: PolicyCmd) -> Result<()> {
     match cmd {
+        PolicyCmd::Latents(args) => latents(&args),
         PolicyCmd::Latency { checkpoint, queries } => {
             let config = wbwam_stage2::checkpoint::load_config(&checkpoint)?;
             let encoder = BertEncoder::load_or_fetch(None).context("loading the text encoder (`wbwam text fetch`)")?;
@@ -190,5 +208,24 @@ pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
     }
     println!("one query at a time (connections queue for the policy); Ctrl-C stops");
     wbwam_policy::serve(listener, &mut Served(policy), &options, &Shutdown::new()).context("serving")?;
+    Ok(())
+}
+
+fn latents(args: &LatentsArgs) -> Result<()> {
+    use wbwam_stage2::data::Split;
+    use wbwam_video::codec::VideoCodec;
+    let ck = wbwam_stage2::checkpoint::load(&args.checkpoint)?;
+    let c = &ck.config;
+    let encoder = BertEncoder::load_or_fetch(None).context("loading the text encoder (`wbwam text fetch`)")?;
+    // The held-out episodes and one training episode of the first dataset are enough.
+    let demos = Demos::load(&c.data.demos[..1], &ck.codec, &ck.adapter, &encoder, 1e-3, c.data.heldout, c.data.stride, &|_, _| {})?;
+    let e = demos.episodes.iter().position(|e| e.split == Split::Heldout).context("no held-out episode")?;
+    let t = (args.frame / demos.stride * demos.stride).min(demos.episodes[e].frames - 1) / demos.stride * demos.stride;
+    let m = wbwam_stage2::eval::EvalModel { model: &ck.model, store: &ck.store, normalizer: &ck.normalizer, codec: &ck.codec, shifts: c.train.shifts, steps: 4 };
+    let frames = wbwam_stage2::eval::future_frames(&m, &demos, (e, t));
+    let side = ck.codec.image_size() as u32;
+    let tiles: Vec<wbwam_viz::grid::Tile<'_>> = frames.iter().map(|(rgb, label)| wbwam_viz::grid::Tile { rgb, width: side, height: side, label: label.clone() }).collect();
+    wbwam_viz::save_png(&wbwam_viz::grid::image_grid(&tiles, 8)?, &args.out)?;
+    println!("held-out episode {} of {}, frame {t}: {} -> {}", demos.episodes[e].index, c.data.demos[0].display(), demos.instructions[demos.episodes[e].instruction], args.out.display());
     Ok(())
 }

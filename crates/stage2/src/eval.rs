@@ -100,6 +100,59 @@ pub struct EvalModel<'a> {
     pub steps: usize,
 }
 
+/// Samples every stream of `chunk` jointly (V0 clean) from noise seeded by `seed`: the batch (its
+/// clean values and masks) and the sampled video `(B, C, 8, h, w)`, motion and action.
+fn sample_streams(m: &EvalModel<'_>, demos: &Demos, chunk: &[(usize, usize)], seed: u64, acts: &mut WamActs) -> (Batch, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let b = chunk.len();
+    let mut rng = InitRng::new(0xE7A1_5000 + seed);
+    let x = Batch::build(demos, m.normalizer, chunk, m.shifts, &mut rng);
+    let (mut v, mut mo, mut a) = (vec![0.0f32; x.video.clean.len()], vec![0.0f32; x.motion.clean.len()], vec![0.0f32; x.action.clean.len()]);
+    rng.normal(&mut v, 1.0);
+    rng.normal(&mut mo, 1.0);
+    rng.normal(&mut a, 1.0);
+    let p = m.store.values();
+    m.model.encode_text(p, &TextInputs { tokens: &x.text, mask: &x.text_mask, len: x.text_len }, b, acts);
+    let grids: Vec<Vec<f32>> = m.shifts.iter().map(|&s| flow::shifted_euler_grid(m.steps, s)).collect();
+    for i in 0..m.steps {
+        let (sv, sm, sa) = (vec![grids[0][i]; b], vec![grids[1][i]; b], vec![grids[2][i]; b]);
+        let inputs = WamInputs {
+            batch: b,
+            current: &x.current,
+            future: &v,
+            sigma_video: &sv,
+            motion: Some(MotionInputs { batch: b, history: &x.history, noisy_future: &mo, sigma: &sm }),
+            action: ActionInputs { batch: b, noisy_actions: &a, sigma: &sa },
+        };
+        m.model.forward(p, &inputs, acts);
+        let d = |k: usize| grids[k][i + 1] - grids[k][i];
+        v.iter_mut().zip(&acts.video_future.out).for_each(|(x, dv)| *x += d(0) * dv);
+        mo.iter_mut().zip(acts.motion.velocity()).for_each(|(x, dv)| *x += d(1) * dv);
+        a.iter_mut().zip(acts.action.velocity()).for_each(|(x, dv)| *x += d(2) * dv);
+    }
+    (x, v, mo, a)
+}
+
+/// Latent `g` of sample `s` of `(B, C, 8, h, w)` as `(C, h, w)`.
+fn future_latent(src: &[f32], s: usize, g: usize, channels: usize, cell: usize) -> Vec<f32> {
+    (0..channels).flat_map(|c| src[((s * channels + c) * FUTURE_LATENTS + g) * cell..][..cell].to_vec()).collect()
+}
+
+/// One sample's future, predicted and real, as frames: for each of the 8 future latents the first
+/// frame of its decoded group, predicted (row 1) and the codec's reconstruction of the real frames
+/// (row 2), `(frame, label)` at the codec's size.
+pub fn future_frames(m: &EvalModel<'_>, demos: &Demos, sample: (usize, usize)) -> Vec<(Vec<u8>, String)> {
+    let (channels, cell) = (48, demos.latent_len / 48);
+    let (x, v, _, _) = sample_streams(m, demos, &[sample], 0, &mut WamActs::default());
+    let mut rows = (vec![], vec![]);
+    for g in 0..FUTURE_LATENTS {
+        let frame = |z: &[f32]| m.codec.decode_group(&future_latent(z, 0, g, channels, cell)).map(|f| f[0].clone()).unwrap_or_default();
+        let t = sample.1 + 1 + 4 * g;
+        rows.0.push((frame(&v), format!("predicted t+{}", t - sample.1)));
+        rows.1.push((frame(&x.video.clean), format!("real t+{}", t - sample.1)));
+    }
+    rows.0.into_iter().chain(rows.1).collect()
+}
+
 /// Samples every stream for `samples` (in batches of `batch`) and scores them.
 pub fn offline_metrics(m: &EvalModel<'_>, demos: &Demos, samples: &[(usize, usize)], batch: usize) -> OfflineMetrics {
     let names = &demos.action_names;
@@ -120,32 +173,7 @@ pub fn offline_metrics(m: &EvalModel<'_>, demos: &Demos, samples: &[(usize, usiz
     let mut acts = WamActs::default();
     let latent = demos.latent_len;
     for (c, chunk) in samples.chunks(batch).enumerate() {
-        let b = chunk.len();
-        let mut rng = InitRng::new(0xE7A1_5000 + c as u64);
-        let x = Batch::build(demos, m.normalizer, chunk, m.shifts, &mut rng);
-        let (mut v, mut mo, mut a) = (vec![0.0f32; x.video.clean.len()], vec![0.0f32; x.motion.clean.len()], vec![0.0f32; x.action.clean.len()]);
-        rng.normal(&mut v, 1.0);
-        rng.normal(&mut mo, 1.0);
-        rng.normal(&mut a, 1.0);
-        let p = m.store.values();
-        m.model.encode_text(p, &TextInputs { tokens: &x.text, mask: &x.text_mask, len: x.text_len }, b, &mut acts);
-        let grids: Vec<Vec<f32>> = m.shifts.iter().map(|&s| flow::shifted_euler_grid(m.steps, s)).collect();
-        for i in 0..m.steps {
-            let (sv, sm, sa) = (vec![grids[0][i]; b], vec![grids[1][i]; b], vec![grids[2][i]; b]);
-            let inputs = WamInputs {
-                batch: b,
-                current: &x.current,
-                future: &v,
-                sigma_video: &sv,
-                motion: Some(MotionInputs { batch: b, history: &x.history, noisy_future: &mo, sigma: &sm }),
-                action: ActionInputs { batch: b, noisy_actions: &a, sigma: &sa },
-            };
-            m.model.forward(p, &inputs, &mut acts);
-            let d = |k: usize| grids[k][i + 1] - grids[k][i];
-            v.iter_mut().zip(&acts.video_future.out).for_each(|(x, dv)| *x += d(0) * dv);
-            mo.iter_mut().zip(acts.motion.velocity()).for_each(|(x, dv)| *x += d(1) * dv);
-            a.iter_mut().zip(acts.action.velocity()).for_each(|(x, dv)| *x += d(2) * dv);
-        }
+        let (x, v, mo, a) = sample_streams(m, demos, chunk, c as u64, &mut acts);
         for (s, &(e, t)) in chunk.iter().enumerate() {
             // Actions, in the table's units.
             for k in 0..STEPS {
@@ -194,8 +222,7 @@ pub fn offline_metrics(m: &EvalModel<'_>, demos: &Demos, samples: &[(usize, usiz
                 if x.video.mask[(s * channels * FUTURE_LATENTS + g) * cell] == 0.0 {
                     continue;
                 }
-                let pick = |src: &[f32]| -> Vec<f32> { (0..channels).flat_map(|c| src[((s * channels + c) * FUTURE_LATENTS + g) * cell..][..cell].to_vec()).collect() };
-                let (pz, tz) = (pick(&v), pick(&x.video.clean));
+                let (pz, tz) = (future_latent(&v, s, g, channels, cell), future_latent(&x.video.clean, s, g, channels, cell));
                 if let (Ok(pf), Ok(tf)) = (m.codec.decode_group(&pz), m.codec.decode_group(&tz)) {
                     for (a, b) in pf.iter().zip(&tf) {
                         sse += a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).powi(2)).sum::<f64>();
