@@ -151,3 +151,24 @@ fn a_resumed_run_takes_the_steps_of_an_uninterrupted_one() {
     assert!(chunk.values().iter().all(|v| v.is_finite()));
     assert_eq!(policy.timing.steps_ms.len(), 4);
 }
+
+#[test]
+fn each_stream_draws_its_flow_time_with_its_own_shift() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (demos, config, _, _) = fixtures(tmp.path());
+    let s1 = wbwam_stage1::checkpoint::load(&config.model.stage1).unwrap();
+    let samples: Vec<(usize, usize)> = (0..400).map(|i| (i % 2, 2 * (i % 20))).collect();
+    let mut rng = InitRng::new(3);
+    let x = wbwam_stage2::batch::Batch::build(&demos, &s1.normalizer, &samples, [5.0, 1.0, 9.0], &mut rng);
+    let mean = |v: &[f32]| v.iter().map(|&s| s as f64).sum::<f64>() / v.len() as f64;
+    // E[phi_s(u)] for u ~ U(0, 1): s = 1 gives 1/2; s = 5 about 0.74; s = 9 about 0.81.
+    let expect = |s: f64| (0..100_000).map(|i| (i as f64 + 0.5) / 1e5).map(|u| s * u / (1.0 + (s - 1.0) * u)).sum::<f64>() / 1e5;
+    for (stream, s) in [(&x.video.sigma, 5.0), (&x.motion.sigma, 1.0), (&x.action.sigma, 9.0)] {
+        assert!((mean(stream) - expect(s)).abs() < 0.04, "shift {s}: mean sigma {} against {}", mean(stream), expect(s));
+    }
+    // The noised input is (1 - sigma) x + sigma eps and the target eps - x, per stream.
+    let (b, per) = (3, x.action.clean.len() / samples.len());
+    let (xa, na, ta, sa) = (&x.action.clean[b * per], x.action.noisy[b * per], x.action.target[b * per], x.action.sigma[b]);
+    let eps = ta + xa;
+    assert!(((1.0 - sa) * xa + sa * eps - na).abs() < 1e-5);
+}
