@@ -255,13 +255,16 @@ impl wbwam_train::Trainer for PostTrainer<'_> {
             extra.insert(format!("grad_norm/{name}"), sq.sqrt());
         }
         let grad_norm = clip_grad_norm(&mut self.store.grad, self.config.train.clip);
+        // The report's `lr` is the video and action experts' rate; each expert's is in `lr/NAME`.
         let mut lr = 0.0;
-        for ((opt, r), s) in self.optimizers.iter_mut().zip(&self.scopes).zip(&self.schedules) {
+        for (((opt, r), s), name) in self.optimizers.iter_mut().zip(&self.scopes).zip(&self.schedules).zip(&names) {
             let rate = s.at(self.step);
             opt.update(&mut self.store.data[r.clone()], &self.store.grad[r.clone()], rate);
-            lr = rate;
+            extra.insert(format!("lr/{name}"), rate as f64);
+            if *name != "motion" {
+                lr = rate;
+            }
         }
-        extra.insert("samples_per_step".into(), self.config.train.batch as f64);
         self.step += 1;
         Ok(StepFigures { loss, lr, grad_norm, extra })
     }
