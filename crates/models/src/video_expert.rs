@@ -251,63 +251,31 @@ impl VideoExpert {
         grid.frames / pt * (grid.height / ph) * (grid.width / pw)
     }
 
-    /// `latents (B, C, F, H, W)` into `patches (B * L, C pt ph pw)`; with `inverse`, scatters
-    /// patches back into latents (the backward). The patch vector is `((c pt + i) ph + j) pw + k`.
-    fn patchify(&self, batch: usize, grid: LatentGrid, channels: usize, latents: &mut [f32], patches: &mut [f32], inverse: bool) {
+    /// Copies between `latents (B, C, F, H, W)` and token rows `(B * L, C pt ph pw)` (one row per
+    /// patch, `to_latents` choosing the direction). The patch embedding's rows hold a patch
+    /// channel slowest, `((c pt + i) ph + j) pw + k`; the head's (`channel_fastest`) hold it
+    /// `((i ph + j) pw + k) C + c`, as Wan's unpatchify reads them.
+    #[allow(clippy::too_many_arguments)]
+    fn patch_rows(&self, batch: usize, grid: LatentGrid, channels: usize, channel_fastest: bool, latents: &mut [f32], rows: &mut [f32], to_latents: bool) {
         let [pt, ph, pw] = self.config.patch;
         let (fp, hp, wp) = (grid.frames / pt, grid.height / ph, grid.width / pw);
-        let cells = pt * ph * pw;
-        let (hw, fhw) = (grid.height * grid.width, grid.frames * grid.height * grid.width);
+        let (cells, hw, fhw) = (pt * ph * pw, grid.height * grid.width, grid.frames * grid.height * grid.width);
         let mut n = 0;
         for b in 0..batch {
             for f in 0..fp {
                 for h in 0..hp {
                     for w in 0..wp {
-                        let row = &mut patches[n * channels * cells..(n + 1) * channels * cells];
                         for c in 0..channels {
                             for i in 0..pt {
                                 for j in 0..ph {
                                     for k in 0..pw {
-                                        let src = (b * channels + c) * fhw + (f * pt + i) * hw + (h * ph + j) * grid.width + w * pw + k;
-                                        let dst = ((c * pt + i) * ph + j) * pw + k;
-                                        if inverse {
-                                            latents[src] = row[dst];
+                                        let cell = (i * ph + j) * pw + k;
+                                        let feature = n * channels * cells + if channel_fastest { cell * channels + c } else { c * cells + cell };
+                                        let latent = (b * channels + c) * fhw + (f * pt + i) * hw + (h * ph + j) * grid.width + w * pw + k;
+                                        if to_latents {
+                                            latents[latent] = rows[feature];
                                         } else {
-                                            row[dst] = latents[src];
-                                        }
-                                    }
-                                }
-                            }
-                        }
-                        n += 1;
-                    }
-                }
-            }
-        }
-    }
-
-    /// The head's rows `(B * L, pt ph pw C_out)` (channel fastest) into `(B, C_out, F, H, W)`;
-    /// with `inverse`, the other way.
-    fn unpatchify(&self, batch: usize, grid: LatentGrid, rows: &mut [f32], latents: &mut [f32], inverse: bool) {
-        let [pt, ph, pw] = self.config.patch;
-        let co = self.config.out_channels;
-        let (fp, hp, wp) = (grid.frames / pt, grid.height / ph, grid.width / pw);
-        let (hw, fhw) = (grid.height * grid.width, grid.frames * grid.height * grid.width);
-        let mut n = 0;
-        for b in 0..batch {
-            for f in 0..fp {
-                for h in 0..hp {
-                    for w in 0..wp {
-                        for i in 0..pt {
-                            for j in 0..ph {
-                                for k in 0..pw {
-                                    for c in 0..co {
-                                        let feature = n * pt * ph * pw * co + ((i * ph + j) * pw + k) * co + c;
-                                        let cell = (b * co + c) * fhw + (f * pt + i) * hw + (h * ph + j) * grid.width + w * pw + k;
-                                        if inverse {
-                                            rows[feature] = latents[cell];
-                                        } else {
-                                            latents[cell] = rows[feature];
+                                            rows[feature] = latents[latent];
                                         }
                                     }
                                 }
@@ -371,7 +339,7 @@ impl VideoExpert {
         a.patches.resize(b * tokens * c.in_channels * c.patch_cells(), 0.0);
         a.tokens.resize(b * tokens * d, 0.0);
         let mut latents = x.latents.to_vec();
-        self.patchify(b, g, c.in_channels, &mut latents, &mut a.patches, false);
+        self.patch_rows(b, g, c.in_channels, false, &mut latents, &mut a.patches, false);
         self.patch_embedding.forward(p, &a.patches, b * tokens, &mut a.tokens);
         // One timestep row per (sample, latent token frame), in segment order.
         let sigma: Vec<f32> = x.sigma.chunks(c.patch[0]).map(|s| s[0]).collect();
@@ -385,7 +353,7 @@ impl VideoExpert {
         self.head.forward(p, last, &a.segments, &a.time.e, &mut a.head);
         a.out.resize(a.batch * c.out_channels * grid.frames * grid.height * grid.width, 0.0);
         let mut rows = std::mem::take(&mut a.head.out);
-        self.unpatchify(a.batch, grid, &mut rows, &mut a.out, false);
+        self.patch_rows(a.batch, grid, c.out_channels, true, &mut a.out, &mut rows, true);
         a.head.out = rows;
     }
 
@@ -415,7 +383,7 @@ impl VideoExpert {
     pub(crate) fn head_backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, grid: LatentGrid, a: &VideoActs, d_out: &[f32], s: &mut VideoScratch) {
         self.zero_scratch(a, s);
         let mut d_out = d_out.to_vec();
-        self.unpatchify(a.batch, grid, &mut s.d_head_out, &mut d_out, true);
+        self.patch_rows(a.batch, grid, self.config.out_channels, true, &mut d_out, &mut s.d_head_out, false);
         self.head.backward(p, g, &a.segments, &a.head, &s.d_head_out, &mut s.dx, &mut s.d_e, &mut s.head);
     }
 
@@ -428,7 +396,7 @@ impl VideoExpert {
         s.d_latents.clear();
         s.d_latents.resize(a.batch * c.in_channels * grid.frames * grid.height * grid.width, 0.0);
         let mut d_patches = std::mem::take(&mut s.d_patches);
-        self.patchify(a.batch, grid, c.in_channels, &mut s.d_latents, &mut d_patches, true);
+        self.patch_rows(a.batch, grid, c.in_channels, false, &mut s.d_latents, &mut d_patches, true);
         s.d_patches = d_patches;
     }
 }
