@@ -425,7 +425,7 @@ fn inspect(dir: &Path, preview: Option<&Path>) -> Result<()> {
 /// train ms/step for `small` and the reference TRAIN config, 4-step sampling for INFER and `paper`.
 fn bench_engine(json: bool) -> Result<()> {
     let (threads, levels) = (rayon::current_num_threads(), wbwam_engine::simd::levels());
-    println!("Motion Expert engine, fp32, {threads} threads of {} (reference protocol: medians after warm-ups):\n  levels: {levels}", cpu_model());
+    println!("Motion Expert engine, fp32 (then bf16 weights where the CPU has AVX-512 BF16), {threads} threads of {} (reference protocol: medians after warm-ups):\n  levels: {levels}", cpu_model());
     let b = wbwam_models::bench::EngineBench::run(threads, &mut |line| println!("  {line}"))?;
     if json {
         println!("{}", serde_json::to_string_pretty(&serde_json::json!({"engine": b, "cpu": cpu_model(), "simd": levels}))?);

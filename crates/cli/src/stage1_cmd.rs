@@ -47,6 +47,10 @@ pub enum EvalCmd {
         /// the flow; 0: the deterministic path from the noise's mean).
         #[arg(long, value_delimiter = ',', default_values_t = [1.0f32, 0.0])]
         noise_scales: Vec<f32>,
+        /// Sample with the weights in bf16 (f32 sums and activations; needs a CPU with
+        /// AVX-512 BF16, refused elsewhere).
+        #[arg(long)]
+        bf16: bool,
     },
     /// Plot a run's metrics.jsonl (loss and held-out MPJRE over steps) as a PNG.
     Curve {
@@ -120,7 +124,8 @@ pub fn run_eval(ck_dir: &Path, corpus: Option<&Path>, opts: &EvalOptions, json: 
     })
     .with_context(|| format!("evaluating checkpoint {}", ck_dir.display()))?;
     bar.finish_and_clear();
-    print!("checkpoint {} (step {}), corpus {}\n{}", ck_dir.display(), e.step, e.corpus.display(), e.report.table());
+    let weights = if opts.bf16 { "bf16 weights" } else { "f32" };
+    print!("checkpoint {} (step {}, {weights}), corpus {}\n{}", ck_dir.display(), e.step, e.corpus.display(), e.report.table());
     if let Some(p) = json {
         wbwam_atomic::write(p, serde_json::to_string_pretty(&e.report)?.as_bytes())?;
         println!("wrote {}", p.display());
@@ -138,8 +143,8 @@ pub fn pretrain_cmd(args: &PretrainArgs) -> Result<()> {
 /// `wbwam eval ...`.
 pub fn eval_cmd(cmd: &EvalCmd) -> Result<()> {
     match cmd {
-        EvalCmd::Motion { checkpoint, corpus, steps, max_windows, json, noise_scales } => {
-            let opts = EvalOptions { steps: steps.clone(), max_windows: *max_windows, noise_scales: noise_scales.clone(), ..EvalOptions::default() };
+        EvalCmd::Motion { checkpoint, corpus, steps, max_windows, json, noise_scales, bf16 } => {
+            let opts = EvalOptions { steps: steps.clone(), max_windows: *max_windows, noise_scales: noise_scales.clone(), bf16: *bf16, ..EvalOptions::default() };
             run_eval(checkpoint, corpus.as_deref(), &opts, json.as_deref())?;
             Ok(())
         }

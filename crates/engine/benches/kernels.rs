@@ -2,9 +2,12 @@
 //! `WBWAM_SIMD` (run it once per level to compare them; `scalar` is `gemm`'s path).
 //!
 //! `cargo bench -p wbwam-engine --bench kernels` (and `WBWAM_SIMD=scalar cargo bench ...`).
+//! Where the CPU has AVX-512 BF16 the products with the weight from memory run again with a
+//! bf16 weight (`matmul_nt_bf16`).
 
 use std::time::Instant;
-use wbwam_engine::matmul::{matmul_nn_strided, matmul_nt, matmul_nt_strided, Layout, Strides};
+use wbwam_engine::bf16::{self, Bf16Matrix};
+use wbwam_engine::matmul::{matmul_nn_strided, matmul_nt, matmul_nt_bf16, matmul_nt_strided, Layout, Strides};
 use wbwam_engine::simd;
 
 /// Median seconds per call of `f` over calls filling about 0.3 s, after one warm-up call.
@@ -56,6 +59,17 @@ fn main() {
             next = (next + 1) % weights.len();
         });
         println!("  x W^T + b {m:>3} x {k:>4} x {n:>4} ({what:<14}) {:>7.1} GFLOP/s  {:>8.1} us  W from memory", 2.0 * (m * k * n) as f64 / s / 1e9, s * 1e6);
+        match bf16::available() {
+            Ok(()) => {
+                let weights: Vec<Bf16Matrix> = weights.iter().map(|w| Bf16Matrix::from_f32(&w[..n * k], n, k)).collect();
+                let s = time(|| {
+                    matmul_nt_bf16(m, k, n, &a, &weights[next], Some(&bias), &mut c, false, 1);
+                    next = (next + 1) % weights.len();
+                });
+                println!("  x W^T + b {m:>3} x {k:>4} x {n:>4} ({what:<14}) {:>7.1} GFLOP/s  {:>8.1} us  W from memory, bf16", 2.0 * (m * k * n) as f64 / s / 1e9, s * 1e6);
+            }
+            Err(e) => println!("  (bf16 rows not run: {e})"),
+        }
     }
     // One attention head inside a 4-head buffer: scores q k^T and the output P V.
     for (tq, tk, hd) in [(48, 48, 32), (48, 48, 64), (48, 16, 128)] {

@@ -8,6 +8,7 @@
 
 pub mod act;
 pub mod attention;
+pub mod bf16;
 pub mod linear;
 pub mod matmul;
 pub mod norm;

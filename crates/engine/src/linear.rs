@@ -1,6 +1,6 @@
 //! `Linear`: y = x W^T + b with W stored `(out, in)` as PyTorch stores it.
 
-use crate::matmul::{matmul, matmul_nt, pool_threads, Layout};
+use crate::matmul::{matmul, matmul_nt, matmul_nt_bf16, pool_threads, Layout};
 use crate::params::{Grads, ParamId, ParamStore, ParamValues};
 use crate::parallel::sum_rows_into;
 
@@ -25,10 +25,14 @@ impl Linear {
         Linear { weight, bias, d_in, d_out }
     }
 
-    /// `y (n, out) = x (n, in) W^T + b` (the bias is fused into the product for few rows).
+    /// `y (n, out) = x (n, in) W^T + b` (the bias is fused into the product for few rows);
+    /// through the bf16 copy of W where the store holds one (inference, [`crate::bf16`]).
     pub fn forward(&self, p: ParamValues<'_>, x: &[f32], n: usize, y: &mut [f32]) {
-        let (w, b) = (p.get(self.weight), p.get(self.bias));
-        matmul_nt(n, self.d_in, self.d_out, x, w, Some(b), y, false, pool_threads());
+        let b = p.get(self.bias);
+        match p.bf16(self.weight) {
+            Some(w) => matmul_nt_bf16(n, self.d_in, self.d_out, x, w, Some(b), y, false, pool_threads()),
+            None => matmul_nt(n, self.d_in, self.d_out, x, p.get(self.weight), Some(b), y, false, pool_threads()),
+        }
     }
 
     /// Accumulates dW += dy^T x and db += sum dy; writes (or adds, with `dx_accumulate`) dx = dy W.

@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 
 use safetensors::tensor::{Dtype, TensorView};
 
+use crate::bf16::{Bf16Error, Bf16Matrix};
+
 /// A handle to one named tensor in a [`ParamStore`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct ParamId(usize);
@@ -79,6 +81,9 @@ pub struct ParamStore {
     /// Gradients, same layout as `data`; allocated on first use, so inference-only models
     /// (the 446 M-parameter `paper` preset) do not pay for them.
     pub grad: Vec<f32>,
+    /// bf16 copies of the matrices for inference ([`Self::store_bf16`]), by [`ParamId`];
+    /// dropped by every mutable access that goes through the store's methods.
+    bf16: Option<Vec<Option<Bf16Matrix>>>,
 }
 
 impl ParamStore {
@@ -143,6 +148,7 @@ impl ParamStore {
 
     /// Mutable values of a tensor.
     pub fn get_mut(&mut self, id: ParamId) -> &mut [f32] {
+        self.bf16 = None;
         let e = &self.entries[id.0];
         &mut self.data[e.offset..e.offset + e.len]
     }
@@ -155,15 +161,42 @@ impl ParamStore {
 
     /// Splits the store into read-only values and a gradient view, for backward passes.
     pub fn split(&mut self) -> (ParamValues<'_>, Grads<'_>) {
+        // Training is f32: the values a backward pass sees are the ones it updates.
+        self.bf16 = None;
         if self.grad.len() != self.data.len() {
             self.grad.resize(self.data.len(), 0.0);
         }
-        (ParamValues { entries: &self.entries, data: &self.data }, Grads { entries: &self.entries, grad: &mut self.grad })
+        (ParamValues { entries: &self.entries, data: &self.data, bf16: None }, Grads { entries: &self.entries, grad: &mut self.grad })
     }
 
     /// Read-only values view.
     pub fn values(&self) -> ParamValues<'_> {
-        ParamValues { entries: &self.entries, data: &self.data }
+        ParamValues { entries: &self.entries, data: &self.data, bf16: self.bf16.as_deref() }
+    }
+
+    /// Stores a bf16 copy of every matrix (rank-2 tensor), which [`Self::values`] then hands to
+    /// [`crate::linear::Linear::forward`] (see [`crate::bf16`]); returns the bytes it holds.
+    /// Refused where the CPU or the kernels cannot run bf16. Call it after loading: a later
+    /// [`Self::split`], [`Self::get_mut`] or load drops the copy (writes to `data` directly
+    /// do not; inference code makes none).
+    pub fn store_bf16(&mut self) -> Result<usize, Bf16Error> {
+        crate::bf16::available()?;
+        let tables: Vec<Option<Bf16Matrix>> = self
+            .entries
+            .iter()
+            .map(|e| match e.shape[..] {
+                [rows, cols] => Some(Bf16Matrix::from_f32(&self.data[e.offset..e.offset + e.len], rows, cols)),
+                _ => None,
+            })
+            .collect();
+        let bytes = tables.iter().flatten().map(|m| 2 * m.data.len()).sum();
+        self.bf16 = Some(tables);
+        Ok(bytes)
+    }
+
+    /// Whether [`Self::store_bf16`]'s copy is held.
+    pub fn has_bf16(&self) -> bool {
+        self.bf16.is_some()
     }
 
     /// Sets every gradient to zero.
@@ -206,6 +239,7 @@ impl ParamStore {
 
     /// Fills each parameter for which `file_name(name)` gives a tensor name from that tensor.
     fn load_renamed(&mut self, bytes: &[u8], path: &Path, file_name: impl Fn(&str) -> Option<String>) -> Result<(), ParamError> {
+        self.bf16 = None;
         let st = safetensors::SafeTensors::deserialize(bytes)
             .map_err(|e| ParamError::Format { path: path.to_path_buf(), message: e.to_string() })?;
         for i in 0..self.entries.len() {
@@ -245,6 +279,7 @@ impl ParamStore {
 pub struct ParamValues<'a> {
     entries: &'a [ParamEntry],
     data: &'a [f32],
+    bf16: Option<&'a [Option<Bf16Matrix>]>,
 }
 
 impl<'a> ParamValues<'a> {
@@ -252,6 +287,11 @@ impl<'a> ParamValues<'a> {
     pub fn get(&self, id: ParamId) -> &'a [f32] {
         let e = &self.entries[id.0];
         &self.data[e.offset..e.offset + e.len]
+    }
+
+    /// The bf16 copy of a matrix, where the store holds one ([`ParamStore::store_bf16`]).
+    pub fn bf16(&self, id: ParamId) -> Option<&'a Bf16Matrix> {
+        self.bf16.and_then(|t| t[id.0].as_ref())
     }
 }
 

@@ -9,6 +9,8 @@
 //! - [`bench_sample`]: one sample is 4 Euler steps at batch 1 from fresh noise. The text is
 //!   encoded once per sample (its cross-attention keys and values do not change across steps).
 //!   Median over 10 samples after 2 warm-ups; all 16 text tokens are real, as in the reference.
+//!   With [`Precision::Bf16`] the weights are stored once in bf16 before the timing starts
+//!   ([`wbwam_engine::bf16`]); everything else is computed the same way.
 //!
 //! Every bench runs in its own rayon pool of `threads` threads, so a caller's global pool (the
 //! CLI sets one thread for its I/O benches) does not change the figure.
@@ -61,11 +63,23 @@ pub struct TrainBench {
     pub samples_ms: Vec<f64>,
 }
 
+/// The number format of the weights in the sampling bench's products.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// f32 weights and products.
+    F32,
+    /// bf16 weights, f32 sums and activations ([`wbwam_engine::bf16`]).
+    Bf16,
+}
+
 /// Timings of the sampling bench, in ms.
 #[derive(Clone, Debug, Serialize)]
 pub struct SampleBench {
     /// Preset name.
     pub config: String,
+    /// The weights' number format.
+    pub precision: Precision,
     /// Trainable scalars.
     pub params: usize,
     /// Rayon threads.
@@ -111,8 +125,13 @@ impl SampleBench {
     /// One line for people, in the shape of `bench_torch.py`'s `# ` lines.
     pub fn summary(&self) -> String {
         format!(
-            "sample {:<15} threads={} median {:8.1} min {:8.1} ms/{}-step sample  ({:.1} ms/forward)  params {}",
-            self.config, self.threads, self.median_ms, self.min_ms, self.euler_steps, self.ms_per_forward_median, self.params
+            "sample {:<15} threads={} median {:8.1} min {:8.1} ms/{}-step sample  ({:.1} ms/forward)  params {}  {}",
+            self.config, self.threads, self.median_ms, self.min_ms, self.euler_steps, self.ms_per_forward_median,
+            self.params,
+            match self.precision {
+                Precision::F32 => "f32",
+                Precision::Bf16 => "bf16 weights",
+            }
         )
     }
 }
@@ -232,8 +251,11 @@ pub fn bench_train(name: &str, threads: usize, batch: usize, warmup: usize, step
 
 /// The sampling bench of preset `name` (see the module docs); the protocol is batch 1,
 /// 4 Euler steps, 2 warm-ups and 10 samples.
-pub fn bench_sample(name: &str, threads: usize, batch: usize, euler_steps: usize, warmup: usize, samples: usize) -> Result<SampleBench, crate::ModelsError> {
-    let (model, store) = build(name)?;
+pub fn bench_sample(name: &str, precision: Precision, threads: usize, batch: usize, euler_steps: usize, warmup: usize, samples: usize) -> Result<SampleBench, crate::ModelsError> {
+    let (model, mut store) = build(name)?;
+    if precision == Precision::Bf16 {
+        store.store_bf16()?;
+    }
     pool(threads).install(|| {
         let c = model.config.clone();
         let mut rng = InitRng::new(0);
@@ -260,6 +282,7 @@ pub fn bench_sample(name: &str, threads: usize, batch: usize, euler_steps: usize
         let med = median(&times);
         Ok(SampleBench {
             config: name.to_string(),
+            precision,
             params: store.len(),
             threads,
             batch,
@@ -293,15 +316,33 @@ mod tests {
         let t = bench_train("tiny", 2, 4, 1, 3).unwrap();
         assert_eq!(t.samples_ms.len(), 3);
         assert!(t.loss_first.is_finite() && t.loss_last.is_finite());
-        let s = bench_sample("tiny", 2, 1, 4, 1, 2).unwrap();
+        let s = bench_sample("tiny", Precision::F32, 2, 1, 4, 1, 2).unwrap();
         assert_eq!(s.samples_ms.len(), 2);
         assert!(bench_train("nope", 1, 1, 0, 1).is_err());
+    }
+
+    #[test]
+    fn bf16_sampling_follows_f32_or_is_refused() {
+        match wbwam_engine::bf16::available() {
+            Err(e) => {
+                eprintln!("bf16 not checked: {e}");
+                assert!(matches!(bench_sample("tiny", Precision::Bf16, 1, 1, 4, 0, 1), Err(crate::ModelsError::Bf16(_))));
+            }
+            Ok(()) => {
+                // `small` (D 256, 6 blocks) within the 1e-2 the bench holds `reference-infer`
+                // and `paper` to, on a model a test can afford; bf16 must change something.
+                let a = bf16_agreement("small", 2, 4).unwrap();
+                assert_eq!(a.velocity_rel_l2.len(), 4);
+                assert!(a.max_velocity_rel_l2() < 1e-2 && a.max_velocity_rel_l2() > 0.0, "{}", a.summary());
+            }
+        }
     }
 }
 
 /// The reference protocol's four figures (`wbwam bench --only engine`): train ms/step of `small`
 /// and of the reference TRAIN config (batch 64, 3 warm-ups, 20 steps), 4-step sampling of
-/// `reference-infer` and `paper` (batch 1, 2 warm-ups, 10 samples), on `threads` threads.
+/// `reference-infer` and `paper` (batch 1, 2 warm-ups, 10 samples), on `threads` threads; and
+/// where the CPU runs bf16, the two samplings again with bf16 weights, with their agreement.
 #[derive(Clone, Debug, Serialize)]
 pub struct EngineBench {
     /// `small`, one training step.
@@ -312,16 +353,101 @@ pub struct EngineBench {
     pub infer: SampleBench,
     /// `paper`, one 4-step sample.
     pub paper: SampleBench,
+    /// The bf16 rows, or why they were not run.
+    pub bf16: Result<Bf16Rows, String>,
+}
+
+/// The bf16 half of [`EngineBench`].
+#[derive(Clone, Debug, Serialize)]
+pub struct Bf16Rows {
+    /// `reference-infer` with bf16 weights.
+    pub infer: SampleBench,
+    /// `paper` with bf16 weights.
+    pub paper: SampleBench,
+    /// `reference-infer`'s bf16 sample against f32's.
+    pub infer_agreement: Bf16Agreement,
+    /// `paper`'s.
+    pub paper_agreement: Bf16Agreement,
 }
 
 impl EngineBench {
-    /// Runs the four benches (minutes on a 2-core machine), passing each figure's summary line to
+    /// Runs the benches (minutes on a 2-core machine), passing each figure's summary line to
     /// `report` as it is measured.
     pub fn run(threads: usize, report: &mut dyn FnMut(String)) -> Result<EngineBench, crate::ModelsError> {
         let mut train = |name| bench_train(name, threads, 64, 3, 20).inspect(|b| report(b.summary()));
         let (train_small, train_reference) = (train("small")?, train("reference-train")?);
-        let mut sample = |name| bench_sample(name, threads, 1, 4, 2, 10).inspect(|b| report(b.summary()));
-        let (infer, paper) = (sample("reference-infer")?, sample("paper")?);
-        Ok(EngineBench { train_small, train_reference, infer, paper })
+        let mut sample = |name, precision| bench_sample(name, precision, threads, 1, 4, 2, 10).inspect(|b| report(b.summary()));
+        let (infer, paper) = (sample("reference-infer", Precision::F32)?, sample("paper", Precision::F32)?);
+        let bf16 = match wbwam_engine::bf16::available() {
+            Err(e) => Err(e.to_string()),
+            Ok(()) => {
+                let (infer, paper) = (sample("reference-infer", Precision::Bf16)?, sample("paper", Precision::Bf16)?);
+                let mut agree = |name| bf16_agreement(name, threads, 4).inspect(|a| report(a.summary()));
+                Ok(Bf16Rows { infer, paper, infer_agreement: agree("reference-infer")?, paper_agreement: agree("paper")? })
+            }
+        };
+        if let Err(why) = &bf16 {
+            report(format!("bf16 rows not run: {why}"));
+        }
+        Ok(EngineBench { train_small, train_reference, infer, paper, bf16 })
     }
 }
+
+/// How far bf16 weights move one sample: the same weights, history, text and noise sampled in
+/// f32 and in bf16 (each along its own trajectory), compared by `|bf16 - f32| / |f32|` (L2).
+#[derive(Clone, Debug, Serialize)]
+pub struct Bf16Agreement {
+    /// Preset name.
+    pub config: String,
+    /// The velocity of each Euler step.
+    pub velocity_rel_l2: Vec<f64>,
+    /// The sampled future.
+    pub sample_rel_l2: f64,
+}
+
+impl Bf16Agreement {
+    /// The largest velocity error over the steps.
+    pub fn max_velocity_rel_l2(&self) -> f64 {
+        self.velocity_rel_l2.iter().copied().fold(0.0, f64::max)
+    }
+
+    /// One line for people.
+    pub fn summary(&self) -> String {
+        let steps: Vec<String> = self.velocity_rel_l2.iter().map(|e| format!("{e:.2e}")).collect();
+        format!("bf16 vs f32 {:<15} velocity rel. L2 per step [{}], sample {:.2e}", self.config, steps.join(", "), self.sample_rel_l2)
+    }
+}
+
+/// The L2 norm of `a - b` relative to `b`'s.
+fn rel_l2(a: &[f32], b: &[f32]) -> f64 {
+    let (e, n) = a.iter().zip(b).fold((0.0f64, 0.0f64), |(e, n), (&x, &y)| (e + (x as f64 - y as f64).powi(2), n + (y as f64).powi(2)));
+    (e / n.max(f64::MIN_POSITIVE)).sqrt()
+}
+
+/// [`Bf16Agreement`] of preset `name` (seed-0 weights, batch 1, `euler_steps` Euler steps).
+pub fn bf16_agreement(name: &str, threads: usize, euler_steps: usize) -> Result<Bf16Agreement, crate::ModelsError> {
+    let (model, mut store) = build(name)?;
+    pool(threads).install(|| {
+        let c = model.config.clone();
+        let mut rng = InitRng::new(0);
+        let (hist, _, text, mask) = make_inputs(&c, 1, TEXT_LEN, false, &mut rng);
+        let mut noise = vec![0.0f32; c.future * c.motion_dim];
+        rng.normal(&mut noise, 1.0);
+        let run = |store: &ParamStore| {
+            let mut acts = MotionActs::default();
+            let (mut x, mut velocities) = (noise.clone(), vec![]);
+            model.encode_text(store.values(), &TextInputs { tokens: &text, mask: &mask, len: TEXT_LEN }, 1, &mut acts);
+            flow::sample_euler(&mut x, euler_steps, |x_sigma, sigma, v| {
+                model.forward(store.values(), &MotionInputs { batch: 1, history: &hist, noisy_future: x_sigma, sigma: &[sigma] }, &mut acts);
+                v.copy_from_slice(acts.velocity());
+                velocities.push(v.to_vec());
+            });
+            (x, velocities)
+        };
+        let (x32, v32) = run(&store);
+        store.store_bf16()?;
+        let (x16, v16) = run(&store);
+        Ok(Bf16Agreement { config: name.to_string(), velocity_rel_l2: v16.iter().zip(&v32).map(|(a, b)| rel_l2(a, b)).collect(), sample_rel_l2: rel_l2(&x16, &x32) })
+    })
+}
+

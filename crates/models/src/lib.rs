@@ -37,4 +37,7 @@ pub enum ModelsError {
         /// What is wrong.
         message: String,
     },
+    /// bf16 inference asked for where it cannot run.
+    #[error(transparent)]
+    Bf16(#[from] wbwam_engine::bf16::Bf16Error),
 }

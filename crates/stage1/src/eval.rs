@@ -36,11 +36,13 @@ pub struct EvalOptions {
     /// Standard deviations of the starting noise at s = 1 to score, each a row per step count
     /// (1 = a true sample of the flow; 0 = the deterministic path from the noise's mean).
     pub noise_scales: Vec<f32>,
+    /// Sample with bf16 weights ([`wbwam_engine::bf16`]); refused where the CPU lacks it.
+    pub bf16: bool,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        EvalOptions { steps: vec![4, 10], stride: 16, batch: 64, max_windows: None, seed: 0, noise_scales: vec![1.0, 0.0] }
+        EvalOptions { steps: vec![4, 10], stride: 16, batch: 64, max_windows: None, seed: 0, noise_scales: vec![1.0, 0.0], bf16: false }
     }
 }
 
@@ -324,7 +326,10 @@ pub struct CheckpointEval {
 /// Evaluates the checkpoint in `dir` on `corpus` (default: the one it was trained on);
 /// `progress(total, done)` follows the samples drawn.
 pub fn evaluate_checkpoint(dir: &std::path::Path, corpus: Option<&std::path::Path>, opts: &EvalOptions, progress: &mut dyn FnMut(usize, usize)) -> crate::Result<CheckpointEval> {
-    let ck = crate::checkpoint::load(dir)?;
+    let mut ck = crate::checkpoint::load(dir)?;
+    if opts.bf16 {
+        ck.store.store_bf16()?;
+    }
     let corpus_dir = corpus.map(std::path::Path::to_path_buf).unwrap_or_else(|| ck.state.corpus.clone());
     let c = Corpus::open(&corpus_dir)?;
     let text = TextTable::open(&c, &ck.state.encoder, false)?;

@@ -48,6 +48,9 @@ pub enum Stage1Error {
     /// The corpus could not be opened.
     #[error("corpus: {0}")]
     Corpus(#[from] wbwam_corpus::store::StoreError),
+    /// bf16 inference asked for where it cannot run.
+    #[error(transparent)]
+    Bf16(#[from] wbwam_engine::bf16::Bf16Error),
     /// The corpus could not be sampled.
     #[error("corpus: {0}")]
     Sampler(#[from] wbwam_corpus::sampler::SamplerError),

@@ -1,12 +1,16 @@
 //! The AVX-512 copies of the two small-product kernels (32 zmm registers, 16 lanes).
 //!
 //! - [`gemm_nt`], the few-row `x W^T` kernel: tiles of 4 rows of `a` by 6 rows of `b`, 24 zmm
-//!   accumulators over `k` in steps of 16 (the tail masked) and blocks of 512, then per tile row
-//!   one horizontal reduction that yields 4 outputs at once and two single ones.
+//!   accumulators over `k` in steps of one register (16 f32, the tail masked) and blocks of
+//!   2 KiB per row, then per tile row one horizontal reduction that yields 4 outputs at once
+//!   and two single ones. [`gemm_nt_bf16`] is the same traversal on bf16 rows: 32 elements per
+//!   register, multiplied in pairs and accumulated in f32 by `vdpbf16ps` (AVX-512 BF16).
 //! - [`gemm_nn`], the broadcast kernel: tiles of 6 rows by up to 64 columns (4 zmm), each `a`
 //!   element broadcast against a row of `b`; no reduction, any `a` strides.
 
 use std::arch::x86_64::*;
+
+use crate::bf16::Bf16;
 
 /// Rows of `a` per [`gemm_nt`] tile.
 const NT_MR: usize = 4;
@@ -17,6 +21,57 @@ pub(super) const NT_NR: usize = 6;
 /// Rows per [`gemm_nn`] tile.
 const NN_MR: usize = 6;
 
+/// How one element type feeds the few-row kernel: its register, its multiply-add into 16 f32
+/// accumulator lanes, and its loads.
+trait NtOperand: Copy {
+    /// A zmm register of these elements.
+    type Vec: Copy;
+    /// Elements per register.
+    const LANES: usize;
+    /// `acc + a * b`, lane-summed into 16 f32 lanes.
+    unsafe fn madd(acc: __m512, a: Self::Vec, b: Self::Vec) -> __m512;
+    /// `LANES` elements at `p`.
+    unsafe fn load(p: *const Self) -> Self::Vec;
+    /// The first `n < LANES` elements at `p`, the rest zero.
+    unsafe fn load_first(p: *const Self, n: usize) -> Self::Vec;
+}
+
+impl NtOperand for f32 {
+    type Vec = __m512;
+    const LANES: usize = 16;
+    #[inline(always)]
+    unsafe fn madd(acc: __m512, a: __m512, b: __m512) -> __m512 {
+        _mm512_fmadd_ps(a, b, acc)
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> __m512 {
+        _mm512_loadu_ps(p)
+    }
+    #[inline(always)]
+    unsafe fn load_first(p: *const f32, n: usize) -> __m512 {
+        _mm512_maskz_loadu_ps(((1u32 << n) - 1) as u16, p)
+    }
+}
+
+impl NtOperand for Bf16 {
+    type Vec = __m512bh;
+    const LANES: usize = 32;
+    /// Lane `l` gains `a[2l] b[2l] + a[2l+1] b[2l+1]`: products exact, sums in f32.
+    #[inline(always)]
+    unsafe fn madd(acc: __m512, a: __m512bh, b: __m512bh) -> __m512 {
+        _mm512_dpbf16_ps(acc, a, b)
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const Bf16) -> __m512bh {
+        // Both register types are 64 bytes of plain data.
+        std::mem::transmute::<__m512i, __m512bh>(_mm512_loadu_si512(p as *const __m512i))
+    }
+    #[inline(always)]
+    unsafe fn load_first(p: *const Bf16, n: usize) -> __m512bh {
+        std::mem::transmute::<__m512i, __m512bh>(_mm512_maskz_loadu_epi16(((1u64 << n) - 1) as u32, p as *const i16))
+    }
+}
+
 /// `c[i * ldc + j] = [c +] bias[j] + sum_p a[i * lda + p] * b[j * ldb + p]`, `bias` nullable.
 ///
 /// # Safety
@@ -25,12 +80,30 @@ const NN_MR: usize = 6;
 #[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
 pub unsafe fn gemm_nt(m: usize, n: usize, k: usize, a: *const f32, lda: usize, b: *const f32, ldb: usize, c: *mut f32, ldc: usize, bias: *const f32, acc: bool) {
-    // Blocks of KC along k: a 6-row tile of `b` is then 12 KiB and stays in L1 while all of
-    // `a` passes (with k = 2048 whole rows it was evicted: 157 against 192 GFLOP/s). The
-    // first block writes c (with the bias), the next ones add to it.
+    nt(m, n, k, a, lda, b, ldb, c, ldc, bias, acc)
+}
+
+/// [`gemm_nt`] on bf16 rows of `a` and `b` (lengths and strides in elements).
+///
+/// # Safety
+/// As [`gemm_nt`], and the CPU must have AVX-512 BF16 and BW.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512bf16,avx2,fma")]
+pub unsafe fn gemm_nt_bf16(m: usize, n: usize, k: usize, a: *const Bf16, lda: usize, b: *const Bf16, ldb: usize, c: *mut f32, ldc: usize, bias: *const f32, acc: bool) {
+    nt(m, n, k, a, lda, b, ldb, c, ldc, bias, acc)
+}
+
+/// The traversal of [`gemm_nt`] for either operand type, inlined into each entry point.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn nt<T: NtOperand>(m: usize, n: usize, k: usize, a: *const T, lda: usize, b: *const T, ldb: usize, c: *mut f32, ldc: usize, bias: *const f32, acc: bool) {
+    // Blocks of KC_BYTES per row along k: a 6-row tile of `b` is then 12 KiB and stays in L1
+    // while all of `a` passes (with k = 2048 f32 whole rows it was evicted: 157 against 192
+    // GFLOP/s). The first block writes c (with the bias), the next ones add to it.
+    let kc_max = KC_BYTES / std::mem::size_of::<T>();
     let mut kb = 0;
     while kb < k {
-        let kc = KC.min(k - kb);
+        let kc = kc_max.min(k - kb);
         let first = kb == 0;
         let t = Tile { k: kc, lda, ldb, ldc, acc: acc || !first };
         block(m, n, &t, a.add(kb), b.add(kb), c, if first { bias } else { std::ptr::null() });
@@ -38,12 +111,12 @@ pub unsafe fn gemm_nt(m: usize, n: usize, k: usize, a: *const f32, lda: usize, b
     }
 }
 
-/// Floats of `k` per block of [`gemm_nt`].
-const KC: usize = 512;
+/// Bytes of each row along `k` per block of [`gemm_nt`] (512 f32, 1024 bf16).
+const KC_BYTES: usize = 2048;
 
-/// One k-block of [`gemm_nt`]: every tile of `c` over `t.k` floats of `a`'s and `b`'s rows.
+/// One k-block of [`gemm_nt`]: every tile of `c` over `t.k` elements of `a`'s and `b`'s rows.
 #[inline(always)]
-unsafe fn block(m: usize, n: usize, t: &Tile, a: *const f32, b: *const f32, c: *mut f32, bias: *const f32) {
+unsafe fn block<T: NtOperand>(m: usize, n: usize, t: &Tile, a: *const T, b: *const T, c: *mut f32, bias: *const f32) {
     // `b`'s column tile outermost: its 6 rows stay in L1 while every row of `a` passes, so
     // the weight streams from memory once.
     let mut j = 0;
@@ -64,12 +137,12 @@ unsafe fn block(m: usize, n: usize, t: &Tile, a: *const f32, b: *const f32, c: *
             macro_rules! go {
                 ($($r:literal),*) => {
                     match (mr, nr) {
-                        $(($r, 6) => t.run::<$r, 6>(ai, bj, ci, biasj, pf),
-                          ($r, 5) => t.run::<$r, 5>(ai, bj, ci, biasj, pf),
-                          ($r, 4) => t.run::<$r, 4>(ai, bj, ci, biasj, pf),
-                          ($r, 3) => t.run::<$r, 3>(ai, bj, ci, biasj, pf),
-                          ($r, 2) => t.run::<$r, 2>(ai, bj, ci, biasj, pf),
-                          ($r, _) => t.run::<$r, 1>(ai, bj, ci, biasj, pf),)*
+                        $(($r, 6) => t.run::<T, $r, 6>(ai, bj, ci, biasj, pf),
+                          ($r, 5) => t.run::<T, $r, 5>(ai, bj, ci, biasj, pf),
+                          ($r, 4) => t.run::<T, $r, 4>(ai, bj, ci, biasj, pf),
+                          ($r, 3) => t.run::<T, $r, 3>(ai, bj, ci, biasj, pf),
+                          ($r, 2) => t.run::<T, $r, 2>(ai, bj, ci, biasj, pf),
+                          ($r, _) => t.run::<T, $r, 1>(ai, bj, ci, biasj, pf),)*
                         _ => unreachable!("tile rows are 1..=6"),
                     }
                 };
@@ -92,29 +165,30 @@ struct Tile {
 
 impl Tile {
     /// One `R x C` output tile at `c`, from `R` rows at `a` and `C` rows at `b`, prefetching
-    /// the row at `pf` (`k` floats) on the way.
+    /// the row at `pf` (`k` elements) on the way.
     #[inline(always)]
-    unsafe fn run<const R: usize, const C: usize>(&self, a: *const f32, b: *const f32, c: *mut f32, bias: *const f32, pf: *const f32) {
+    unsafe fn run<T: NtOperand, const R: usize, const C: usize>(&self, a: *const T, b: *const T, c: *mut f32, bias: *const f32, pf: *const T) {
         let mut sum = [[_mm512_setzero_ps(); C]; R];
         let mut p = 0;
-        while p + 16 <= self.k {
+        while p + T::LANES <= self.k {
+            // One 64-byte line of the next tile per step (16 f32 or 32 bf16).
             _mm_prefetch::<_MM_HINT_T0>(pf.add(p) as *const i8);
-            let bv: [__m512; C] = std::array::from_fn(|jj| _mm512_loadu_ps(b.add(jj * self.ldb + p)));
+            let bv: [T::Vec; C] = std::array::from_fn(|jj| T::load(b.add(jj * self.ldb + p)));
             for (ii, row) in sum.iter_mut().enumerate() {
-                let av = _mm512_loadu_ps(a.add(ii * self.lda + p));
+                let av = T::load(a.add(ii * self.lda + p));
                 for jj in 0..C {
-                    row[jj] = _mm512_fmadd_ps(av, bv[jj], row[jj]);
+                    row[jj] = T::madd(row[jj], av, bv[jj]);
                 }
             }
-            p += 16;
+            p += T::LANES;
         }
         if p < self.k {
-            let mask: __mmask16 = ((1u32 << (self.k - p)) - 1) as u16;
-            let bv: [__m512; C] = std::array::from_fn(|jj| _mm512_maskz_loadu_ps(mask, b.add(jj * self.ldb + p)));
+            let rest = self.k - p;
+            let bv: [T::Vec; C] = std::array::from_fn(|jj| T::load_first(b.add(jj * self.ldb + p), rest));
             for (ii, row) in sum.iter_mut().enumerate() {
-                let av = _mm512_maskz_loadu_ps(mask, a.add(ii * self.lda + p));
+                let av = T::load_first(a.add(ii * self.lda + p), rest);
                 for jj in 0..C {
-                    row[jj] = _mm512_fmadd_ps(av, bv[jj], row[jj]);
+                    row[jj] = T::madd(row[jj], av, bv[jj]);
                 }
             }
         }

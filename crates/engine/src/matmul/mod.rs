@@ -20,6 +20,7 @@ mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 
+use crate::bf16::{Bf16, Bf16Matrix};
 use crate::simd::SimdLevel;
 
 /// Whether an operand is read as stored or transposed.
@@ -227,38 +228,14 @@ fn matmul_nt_at(level: SimdLevel, m: usize, k: usize, n: usize, a: &[f32], b: &[
         return;
     }
     if let Some((kernel, nr)) = nt_kernel(level).filter(|_| m <= NT_MAX_ROWS && k > 0) {
-        use rayon::prelude::*;
         let cp = crate::parallel::SyncPtr(c.as_mut_ptr());
-        // Column blocks of a multiple of the kernel's tile, about 4 per thread for balance;
-        // small products run on the calling thread, since a fork-join costs microseconds.
-        let flops = m * n * k;
-        let tasks = if threads > 1 && flops >= 1 << 20 { threads * 4 } else { 1 };
-        let block = n.div_ceil(tasks).next_multiple_of(nr);
-        let run = |j0: usize| {
-            let nb = block.min(n - j0);
-            // SAFETY: the asserts bound every read; task j0 writes only columns j0..j0+nb of c;
-            // the CPU runs `level` (simd::level never exceeds what it detected).
+        for_column_blocks(n, nr, m * n * k, threads, |j0, nb| {
+            // SAFETY: the asserts bound every read; block j0 writes only columns j0..j0+nb of
+            // c; the CPU runs `level` (simd::level never exceeds what it detected).
             unsafe {
-                kernel(
-                    m,
-                    nb,
-                    k,
-                    a.as_ptr(),
-                    k,
-                    b.as_ptr().add(j0 * k),
-                    k,
-                    cp.ptr().add(j0),
-                    n,
-                    bias.map_or(std::ptr::null(), |b| b[j0..].as_ptr()),
-                    accumulate,
-                )
+                kernel(m, nb, k, a.as_ptr(), k, b.as_ptr().add(j0 * k), k, cp.ptr().add(j0), n, bias.map_or(std::ptr::null(), |b| b[j0..].as_ptr()), accumulate)
             }
-        };
-        if tasks == 1 {
-            run(0);
-        } else {
-            (0..n.div_ceil(block)).into_par_iter().for_each(|t| run(t * block));
-        }
+        });
         return;
     }
     let c = &mut c[..m * n];
@@ -269,6 +246,59 @@ fn matmul_nt_at(level: SimdLevel, m: usize, k: usize, n: usize, a: &[f32], b: &[
     }
     let beta = if accumulate || bias.is_some() { 1.0 } else { 0.0 };
     matmul(m, k, n, a, Layout::Plain, b, Layout::Transposed, c, beta, threads);
+}
+
+/// Runs `run(j0, nb)` over blocks of the `n` output columns, each a multiple of the kernel's
+/// column tile `nr`, about 4 per thread for balance; products under 2^20 multiply-adds
+/// (`work`) run on the calling thread, since a fork-join costs microseconds.
+fn for_column_blocks(n: usize, nr: usize, work: usize, threads: usize, run: impl Fn(usize, usize) + Sync) {
+    use rayon::prelude::*;
+    let tasks = if threads > 1 && work >= 1 << 20 { threads * 4 } else { 1 };
+    let block = n.div_ceil(tasks).next_multiple_of(nr);
+    if tasks == 1 {
+        run(0, n);
+    } else {
+        (0..n.div_ceil(block)).into_par_iter().for_each(|t| run(t * block, block.min(n - t * block)));
+    }
+}
+
+/// [`matmul_nt`] with a bf16 weight: `c (m, n) = [c +] a (m, k) @ b^T [+ bias]`, the rows of
+/// `a` rounded to bf16 on the way in, products summed in f32 (see [`crate::bf16`]); any `m`.
+///
+/// Panics where [`crate::bf16::available`] refuses (callers check it once, when they store
+/// the bf16 weights).
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_nt_bf16(m: usize, k: usize, n: usize, a: &[f32], b: &Bf16Matrix, bias: Option<&[f32]>, c: &mut [f32], accumulate: bool, threads: usize) {
+    assert!((b.rows, b.cols) == (n, k), "matmul_nt_bf16: weight is {}x{}, the product needs {n}x{k}", b.rows, b.cols);
+    assert!(a.len() >= m * k && c.len() >= m * n, "matmul_nt_bf16: buffers too short for {m}x{k}x{n}");
+    assert!(bias.is_none_or(|b| b.len() >= n), "matmul_nt_bf16: bias shorter than {n}");
+    if let Err(e) = crate::bf16::available() {
+        panic!("matmul_nt_bf16: {e}");
+    }
+    if m == 0 || n == 0 {
+        return;
+    }
+    // The rounded rows live in a per-thread buffer, kept between calls (taken, not borrowed:
+    // a nested call on this thread, while it waits in the pool below, gets a fresh one).
+    thread_local! {
+        static ROWS: std::cell::Cell<Vec<Bf16>> = const { std::cell::Cell::new(Vec::new()) };
+    }
+    let mut a16 = ROWS.take();
+    a16.resize(m * k, Bf16::default());
+    crate::bf16::round_into(&a[..m * k], &mut a16);
+    let cp = crate::parallel::SyncPtr(c.as_mut_ptr());
+    #[cfg(target_arch = "x86_64")]
+    for_column_blocks(n, avx512::NT_NR, m * n * k, threads, |j0, nb| {
+        // SAFETY: the asserts bound every read; block j0 writes only columns j0..j0+nb of c;
+        // `available` checked the CPU's AVX-512 BF16.
+        unsafe {
+            avx512::gemm_nt_bf16(m, nb, k, a16.as_ptr(), k, b.data.as_ptr().add(j0 * k), k, cp.ptr().add(j0), n, bias.map_or(std::ptr::null(), |b| b[j0..].as_ptr()), accumulate)
+        }
+    });
+    // (Off x86-64 `available` refused above.)
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (cp, threads, accumulate);
+    ROWS.set(a16);
 }
 
 /// `c = [c +] a @ b^T` on strided rows, on the calling thread: the same product as
@@ -517,6 +547,38 @@ mod tests {
                 unsafe { matmul_nn_strided_at(level, tk, tq, hd, p.as_ptr(), Strides::of(Layout::Transposed, tk), q.as_ptr().add(hd), inner, dv.as_mut_ptr().add(hd), inner, false) };
                 check_against_naive(&format!("ptq {level}"), tk, tq, hd, &p, true, &qh, false, &dv[hd..], inner);
             }
+        }
+    }
+
+    #[test]
+    fn bf16_kernel_is_the_product_of_the_rounded_operands() {
+        if let Err(e) = crate::bf16::available() {
+            eprintln!("skipped: {e}");
+            return;
+        }
+        // Products of bf16 values are exact in f32, so the kernel must equal the f64 product
+        // of the rounded operands up to f32 summation error: the presets' shapes plus every
+        // tile remainder, k tails (odd, under one register, across the 1024-element k-block),
+        // more rows than the f32 kernel takes, and the column split.
+        let round = |x: &[f32]| -> Vec<f32> { x.iter().map(|&v| Bf16::from_f32(v).to_f32()).collect() };
+        for (m, k, n) in [(48, 512, 1536), (48, 2048, 512), (16, 384, 512), (16, 4096, 512), (1, 256, 768), (13, 37, 9), (7, 1, 5), (5, 31, 13), (300, 1100, 7), (48, 3072, 512)] {
+            let (a, b, bias) = (values(m * k, 11), values(n * k, 12), values(n, 13));
+            let w = Bf16Matrix::from_f32(&b, n, k);
+            let (ar, br) = (round(&a), round(&b));
+            for threads in [1, 2] {
+                let mut c = vec![f32::NAN; m * n];
+                matmul_nt_bf16(m, k, n, &a, &w, None, &mut c, false, threads);
+                check_against_naive(&format!("bf16 t{threads}"), m, k, n, &ar, false, &br, true, &c, n);
+                matmul_nt_bf16(m, k, n, &a, &w, Some(&bias), &mut c, true, threads);
+                let minus_bias: Vec<f32> = c.iter().enumerate().map(|(i, v)| (v - bias[i % n]) / 2.0).collect();
+                check_against_naive(&format!("bf16+bias t{threads}"), m, k, n, &ar, false, &br, true, &minus_bias, n);
+            }
+            // Against the f32 product: off by the rounding of both operands (up to 2^-8 each).
+            let mut c = vec![0.0f32; m * n];
+            matmul_nt_bf16(m, k, n, &a, &w, None, &mut c, false, 2);
+            let want = naive(m, k, n, &a, false, &b, true);
+            let (err, norm) = c.iter().zip(&want).fold((0.0f64, 0.0f64), |(e, s), (x, y)| (e + ((x - y) as f64).powi(2), s + (*y as f64).powi(2)));
+            assert!((err / norm).sqrt() < 1e-2, "{m}x{k}x{n}: relative error {}", (err / norm).sqrt());
         }
     }
 }
