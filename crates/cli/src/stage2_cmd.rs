@@ -137,8 +137,9 @@ pub fn posttrain_cmd(args: &PosttrainArgs) -> Result<()> {
     let summary = posttrain(&config, &demos, codec, adapter, args.resume, &mut |e| match e {
         Event::Step(r) => {
             bar.set_position(r.step);
-            let l = |k: &str| r.extra.get(k).copied().unwrap_or(f64::NAN);
-            bar.set_message(format!("loss {:.3} (v {:.3} m {:.3} a {:.3}) {:.2} steps/s", r.loss, l("loss/video"), l("loss/motion"), l("loss/action"), r.steps_per_s));
+            // The streams the model has (the FastWAM-like model has no motion).
+            let parts: Vec<String> = [("v", "loss/video"), ("m", "loss/motion"), ("a", "loss/action")].iter().filter_map(|(s, k)| r.extra.get(*k).map(|l| format!("{s} {l:.3}"))).collect();
+            bar.set_message(format!("loss {:.3} ({}) {:.2} steps/s", r.loss, parts.join(" "), r.steps_per_s));
         }
         Event::Heldout(h) => bar.suspend(|| println!("  {}", h.summary())),
         Event::Checkpoint(_) => {}

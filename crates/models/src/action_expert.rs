@@ -157,6 +157,8 @@ pub struct ActionScratch {
     d_e: Vec<f32>,
     pub(crate) d_e0: Vec<f32>,
     small: Vec<f32>,
+    /// d(text context) `(B, L, text_dim)` of the last backward that asked for it.
+    pub(crate) d_text: Vec<f32>,
 }
 
 impl ActionExpert {
@@ -230,7 +232,7 @@ impl ActionExpert {
     pub fn backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, a: &ActionActs, d_velocity: &[f32], s: &mut ActionScratch) {
         self.head_backward(p, g, a, d_velocity, s);
         backward_blocks(&self.blocks, p, g, &self.block_context(a), &a.blocks, &mut s.dx, &mut s.dctx, &mut s.d_e0, &mut s.block);
-        self.embed_backward(p, g, a, s);
+        self.embed_backward(p, g, a, false, s);
     }
 
     /// The head's backward: zeroes the scratch, then `s.dx` = d(last block output).
@@ -246,10 +248,14 @@ impl ActionExpert {
         self.head.backward(p, g, &a.segments, &a.head, d_velocity, &mut s.dx, &mut s.d_e, &mut s.head);
     }
 
-    /// From `s.dx` = d(tokens), `s.d_e0` and `s.dctx` to the embeddings' parameters.
-    pub(crate) fn embed_backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, a: &ActionActs, s: &mut ActionScratch) {
+    /// From `s.dx` = d(tokens), `s.d_e0` and `s.dctx` to the embeddings' parameters (and
+    /// `s.d_text` with `text_grad`: the text carries a trained state token).
+    pub(crate) fn embed_backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, a: &ActionActs, text_grad: bool, s: &mut ActionScratch) {
         self.time.backward(p, g, &a.time, &mut s.d_e, &s.d_e0, &mut s.small);
-        self.text_proj.backward(p, g, &a.text, &s.dctx, None, &mut s.small);
+        if text_grad {
+            s.d_text.resize(a.batch * a.text_len * self.config.text_dim, 0.0);
+        }
+        self.text_proj.backward(p, g, &a.text, &s.dctx, text_grad.then_some(&mut s.d_text[..]), &mut s.small);
         self.action_in.backward(p, g, &a.actions, a.tokens.len() / self.config.dim, &s.dx, None, false);
     }
 }

@@ -6,12 +6,16 @@
 //! e0  = SiLU - Linear(D,6D) (e)                                        every block's modulation input
 //! ctx = Linear(Dt,D) - GELU - Linear(D,D) (text)
 //! out = Linear(D,O)(LN(x) * (1 + scale) + shift)                       (shift, scale) = head_modulation + e
+//! tok = Linear(S,Dt)(state)                                            the FastWAM-like model's state token
 //! ```
 
 use wbwam_engine::act::{gelu_erf_backward, gelu_erf_forward, gelu_tanh_backward, gelu_tanh_forward, silu_backward, silu_forward};
 use wbwam_engine::linear::Linear;
 use wbwam_engine::norm::{layer_norm_modulated_backward, layer_norm_modulated_forward, Segments};
 use wbwam_engine::params::{Grads, ParamId, ParamStore, ParamValues};
+
+use crate::init::{torch_defaults, ParamScope};
+use crate::motion_expert::TextInputs;
 
 /// The sinusoid's arithmetic: the Motion Expert reference computes it in f32, Wan2.2 in f64.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -248,4 +252,81 @@ pub struct HeadScratch {
     d_h: Vec<f32>,
     d_shift: Vec<f32>,
     d_scale: Vec<f32>,
+}
+
+/// The FastWAM-like model's robot state as one more text token: `Linear(state_dim, text_dim)` of
+/// the standardized state, appended after each sample's text tokens and unmasked, so every
+/// expert's text cross-attention reads it.
+#[derive(Clone, Debug)]
+pub struct StateToken {
+    linear: Linear,
+    /// The tensors it registered.
+    pub scope: ParamScope,
+}
+
+/// Activations of [`StateToken::forward`]: the text with the state token appended.
+#[derive(Clone, Debug, Default)]
+pub struct StateTokenActs {
+    state: Vec<f32>,
+    /// `(B, L + 1, text_dim)`: each sample's L text tokens, then its state token.
+    pub tokens: Vec<f32>,
+    /// `(B, L + 1)`: the text's mask, then true.
+    pub mask: Vec<bool>,
+    /// Tokens per sample, L + 1.
+    pub len: usize,
+}
+
+impl StateTokenActs {
+    /// The text with the state token, as an expert reads it.
+    pub fn text(&self) -> TextInputs<'_> {
+        TextInputs { tokens: &self.tokens, mask: &self.mask, len: self.len }
+    }
+}
+
+impl StateToken {
+    /// Registers `{name}.weight (text_dim, state_dim)` and `{name}.bias`.
+    pub fn new(store: &mut ParamStore, name: &str, state_dim: usize, text_dim: usize) -> StateToken {
+        let scope = ParamScope::open(store);
+        let linear = Linear::new(store, name, state_dim, text_dim);
+        StateToken { linear, scope: scope.close(store) }
+    }
+
+    /// PyTorch's Linear default ([`torch_defaults`]).
+    pub fn init(&self, store: &mut ParamStore, seed: u64) {
+        torch_defaults(store, &self.scope, self.linear.d_out, seed);
+    }
+
+    /// `text` and `state (B, state_dim)` into `a`: the text with each sample's state token appended.
+    pub fn forward(&self, p: ParamValues<'_>, text: &TextInputs<'_>, state: &[f32], batch: usize, a: &mut StateTokenActs) {
+        let (s, dt, l) = (self.linear.d_in, self.linear.d_out, text.len);
+        assert_eq!(state.len(), batch * s, "one state of {s} floats per sample");
+        a.state.clear();
+        a.state.extend_from_slice(state);
+        let mut token = vec![0.0; batch * dt];
+        self.linear.forward(p, &a.state, batch, &mut token);
+        a.len = l + 1;
+        a.tokens.clear();
+        a.mask.clear();
+        for b in 0..batch {
+            a.tokens.extend_from_slice(&text.tokens[b * l * dt..(b + 1) * l * dt]);
+            a.tokens.extend_from_slice(&token[b * dt..(b + 1) * dt]);
+            a.mask.extend_from_slice(&text.mask[b * l..(b + 1) * l]);
+            a.mask.push(true);
+        }
+    }
+
+    /// Backward from the gradients of the contexts that carry the token, each `(d (B, rows,
+    /// text_dim), rows)` with the state token at row `a.len - 1` of every sample (an expert may
+    /// pad the text after it).
+    pub fn backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, a: &StateTokenActs, d_contexts: &[(&[f32], usize)]) {
+        let (dt, batch) = (self.linear.d_out, a.state.len() / self.linear.d_in);
+        let mut d_token = vec![0.0; batch * dt];
+        for &(d, rows) in d_contexts {
+            for b in 0..batch {
+                let row = b * rows + a.len - 1;
+                d_token[b * dt..(b + 1) * dt].iter_mut().zip(&d[row * dt..(row + 1) * dt]).for_each(|(t, x)| *t += x);
+            }
+        }
+        self.linear.backward(p, g, &a.state, batch, &d_token, None, false);
+    }
 }

@@ -196,6 +196,8 @@ pub struct VideoScratch {
     small: Vec<f32>,
     /// d(latents) `(B, C_in, F, H, W)` of the last backward.
     pub d_latents: Vec<f32>,
+    /// d(text context) `(B, text_len, text_dim)` of the last backward that asked for it.
+    pub(crate) d_text: Vec<f32>,
 }
 
 impl VideoExpert {
@@ -362,7 +364,7 @@ impl VideoExpert {
     pub fn backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, x: &VideoInputs<'_>, a: &VideoActs, d_out: &[f32], s: &mut VideoScratch) {
         self.head_backward(p, g, x.grid, a, d_out, s);
         backward_blocks(&self.blocks, p, g, &self.block_context(a), &a.blocks, &mut s.dx, &mut s.dctx, &mut s.d_e0, &mut s.block);
-        self.embed_backward(p, g, x.grid, a, s);
+        self.embed_backward(p, g, x.grid, a, false, s);
     }
 
     /// Zeroes the scratch for `a`'s sizes (a stream without a head starts here).
@@ -387,11 +389,15 @@ impl VideoExpert {
         self.head.backward(p, g, &a.segments, &a.head, &s.d_head_out, &mut s.dx, &mut s.d_e, &mut s.head);
     }
 
-    /// From `s.dx` = d(tokens), `s.d_e`, `s.d_e0`, `s.dctx` to the parameters, and `s.d_latents`.
-    pub(crate) fn embed_backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, grid: LatentGrid, a: &VideoActs, s: &mut VideoScratch) {
+    /// From `s.dx` = d(tokens), `s.d_e`, `s.d_e0`, `s.dctx` to the parameters, and `s.d_latents`
+    /// (and `s.d_text` with `text_grad`: the text carries a trained state token).
+    pub(crate) fn embed_backward(&self, p: ParamValues<'_>, g: &mut Grads<'_>, grid: LatentGrid, a: &VideoActs, text_grad: bool, s: &mut VideoScratch) {
         let c = &self.config;
         self.time.backward(p, g, &a.time, &mut s.d_e, &s.d_e0, &mut s.small);
-        self.text_embedding.backward(p, g, &a.text, &s.dctx, None, &mut s.small);
+        if text_grad {
+            s.d_text.resize(a.batch * c.text_len * c.text_dim, 0.0);
+        }
+        self.text_embedding.backward(p, g, &a.text, &s.dctx, text_grad.then_some(&mut s.d_text[..]), &mut s.small);
         self.patch_embedding.backward(p, g, &a.patches, a.tokens.len() / c.dim, &s.dx, Some(&mut s.d_patches), false);
         s.d_latents.clear();
         s.d_latents.resize(a.batch * c.in_channels * grid.frames * grid.height * grid.width, 0.0);

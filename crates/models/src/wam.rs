@@ -15,6 +15,10 @@
 //! alone, deployment runs it once per query through every layer ([`WorldActionModel::prefill`])
 //! and each Euler step joins motion and action to V0's cached keys and values
 //! ([`WorldActionModel::denoise`]); V1:H is not computed there at all.
+//!
+//! The FastWAM-like model has no motion stream ([`AttentionPattern::without_motion`]) and gives
+//! its experts what FastWAM gives its model instead: the robot's current joint positions as one
+//! more token of every expert's text context ([`StateToken`], `state_token.` in the store).
 
 use std::collections::BTreeMap;
 
@@ -23,7 +27,9 @@ use wbwam_engine::attention::block_mask;
 use wbwam_engine::params::{Grads, ParamStore, ParamValues};
 
 use crate::action_expert::{ActionActs, ActionExpert, ActionExpertConfig, ActionInputs, ActionScratch};
+use crate::conditioning::{StateToken, StateTokenActs};
 use crate::dit::{BlockActs, BlockScratch};
+use crate::init::ParamScope;
 use crate::mot::{joint_layers_backward, joint_layers_forward, JointActs, JointScratch, StreamGrads, StreamLayers};
 use crate::motion_expert::{MotionActs, MotionExpert, MotionExpertConfig, MotionInputs, MotionScratch, TextInputs};
 use crate::video_expert::{LatentGrid, VideoActs, VideoExpert, VideoExpertConfig, VideoInputs, VideoScratch};
@@ -141,6 +147,14 @@ pub struct LatentShape {
     pub future_frames: usize,
 }
 
+/// The FastWAM-like model's state token: the robot state it reads.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StateTokenConfig {
+    /// Floats of the state (the G1's 29 joint positions).
+    pub state_dim: usize,
+}
+
 /// Sizes of the joint model.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -155,6 +169,10 @@ pub struct WamConfig {
     pub latent: LatentShape,
     /// Which streams each stream sees.
     pub attention: AttentionPattern,
+    /// The robot state as one more text token of every expert (the FastWAM-like model; it stands
+    /// in for the motion stream).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state_token: Option<StateTokenConfig>,
 }
 
 impl WamConfig {
@@ -167,6 +185,7 @@ impl WamConfig {
             action: ActionExpertConfig::preset("cpu").expect("preset"),
             latent: LatentShape { height: 8, width: 8, future_frames: 8 },
             attention: AttentionPattern::paper(),
+            state_token: None,
         }
     }
 
@@ -180,6 +199,7 @@ impl WamConfig {
             motion: Some(motion),
             latent: LatentShape { height: 14, width: 14, future_frames: 8 },
             attention: AttentionPattern::paper(),
+            state_token: None,
         }
     }
 
@@ -212,6 +232,9 @@ impl WamConfig {
                 return bad(&format!("{name}.text_dim"), format!("{first} reads {t0}-d text and {name} {t}-d: one text encoder feeds every expert"));
             }
         }
+        if self.state_token.is_some() && self.motion.is_some() {
+            return bad("state_token", "the state token stands in for the motion stream: a model has one or the other".into());
+        }
         if !self.latent.height.is_multiple_of(v.patch[1]) || !self.latent.width.is_multiple_of(v.patch[2]) || v.patch[0] != 1 {
             return bad("latent", format!("a {} x {} latent does not split into {:?} patches (one latent frame per token frame)", self.latent.height, self.latent.width, v.patch));
         }
@@ -221,8 +244,8 @@ impl WamConfig {
     /// Floating-point operations of one deployment query (2 per multiply-add of the matrix
     /// products, attention included; norms and activations left out): V0's `current_tokens`
     /// through every video layer once, then `euler_steps` steps of motion and action over V0's
-    /// cached keys; every expert's cross-attention over `text_tokens` (the video expert's over
-    /// its `text_len`, as Wan pads).
+    /// cached keys; every expert's cross-attention over `text_tokens` (and the state token, in a
+    /// model with one; the video expert's over its `text_len`, as Wan pads).
     pub fn query_flops(&self, current_tokens: usize, text_tokens: usize, euler_steps: usize) -> f64 {
         // One block: n query rows, m keys, l text tokens; width d, inner i, FFN f.
         let block = |n: f64, m: f64, l: f64, d: f64, i: f64, f: f64| 2.0 * (4.0 * n * d * i + 2.0 * n * m * i + 2.0 * n * d * i + 2.0 * n * l * i + 2.0 * l * d * i + 2.0 * n * d * f);
@@ -231,7 +254,8 @@ impl WamConfig {
         let patch = 2.0 * n0 * (v.in_channels * v.patch_cells() * v.dim) as f64;
         let prefill = patch + v.depth as f64 * block(n0, n0, v.text_len as f64, v.dim as f64, v.dim as f64, v.ffn_dim as f64);
         let a = &self.action;
-        let l = text_tokens as f64;
+        let state = self.state_token.as_ref().map_or(0.0, |s| 2.0 * (s.state_dim * v.text_dim) as f64);
+        let l = (text_tokens + usize::from(self.state_token.is_some())) as f64;
         let mut step = 0.0;
         let mut active = a.steps as f64;
         let mut experts = vec![(a.steps as f64, a.dim, a.heads * a.head_dim, a.ffn_dim, a.depth, a.action_dim)];
@@ -242,16 +266,18 @@ impl WamConfig {
         for (n, d, i, f, depth, io) in experts {
             step += depth as f64 * block(n, n0 + active, l, d as f64, i as f64, f as f64) + 2.0 * 2.0 * n * (io * d) as f64;
         }
-        prefill + euler_steps as f64 * step
+        state + prefill + euler_steps as f64 * step
     }
 
     /// Number of trainable scalars.
     pub fn param_count(&self) -> usize {
-        self.video.param_count() + self.motion.as_ref().map_or(0, |m| m.param_count()) + self.action.param_count()
+        let state = self.state_token.as_ref().map_or(0, |s| (s.state_dim + 1) * self.video.text_dim);
+        self.video.param_count() + self.motion.as_ref().map_or(0, |m| m.param_count()) + self.action.param_count() + state
     }
 }
 
-/// The joint model: three experts in one store, under `video.`, `motion.`, `action.`.
+/// The joint model: its experts in one store, under `video.`, `motion.`, `action.` (and the
+/// FastWAM-like model's `state_token.`).
 #[derive(Clone, Debug)]
 pub struct WorldActionModel {
     /// Sizes.
@@ -262,6 +288,8 @@ pub struct WorldActionModel {
     pub motion: Option<MotionExpert>,
     /// The Action Expert.
     pub action: ActionExpert,
+    /// The state token, if the model has one.
+    pub state_token: Option<StateToken>,
 }
 
 /// One training sample batch's inputs (all normalized; text apart, [`TextInputs`]).
@@ -301,6 +329,8 @@ pub struct WamActs {
     pub motion: MotionActs,
     /// The action stream.
     pub action: ActionActs,
+    /// The text with the state token appended (a model with one).
+    pub state_token: StateTokenActs,
     joint: Vec<JointActs>,
 }
 
@@ -332,7 +362,22 @@ impl WorldActionModel {
         store.set_prefix("action.");
         let action = ActionExpert::new(config.action.clone(), store);
         store.set_prefix("");
-        Ok(WorldActionModel { config, video, motion, action })
+        let state_token = config.state_token.as_ref().map(|s| StateToken::new(store, "state_token", s.state_dim, config.video.text_dim));
+        Ok(WorldActionModel { config, video, motion, action, state_token })
+    }
+
+    /// The model's parameter groups in store order, by their names in checkpoints (`video`,
+    /// `motion`, `action`, `state_token`): each trains with an optimizer of its own.
+    pub fn parts(&self) -> Vec<(&'static str, &ParamScope)> {
+        let mut parts = vec![("video", &self.video.scope)];
+        if let Some(m) = &self.motion {
+            parts.push(("motion", &m.scope));
+        }
+        parts.push(("action", &self.action.scope));
+        if let Some(t) = &self.state_token {
+            parts.push(("state_token", &t.scope));
+        }
+        parts
     }
 
     /// Each expert's own initialization, seeded apart.
@@ -342,6 +387,9 @@ impl WorldActionModel {
             m.init(store, seed + 1);
         }
         self.action.init(store, seed + 2);
+        if let Some(t) = &self.state_token {
+            t.init(store, seed + 3);
+        }
     }
 
     fn grid(&self, frames: usize) -> LatentGrid {
@@ -358,8 +406,21 @@ impl WorldActionModel {
     }
 
     /// Projects the text for every expert and computes their cross-attention keys and values.
-    /// The Video Expert reads it as Wan does: zero-padded to its `text_len`, nothing masked.
-    pub fn encode_text(&self, p: ParamValues<'_>, text: &TextInputs<'_>, batch: usize, a: &mut WamActs) {
+    /// A model with a state token first appends it to every sample's text, from `state (B,
+    /// state_dim)`, standardized (a model without one ignores `state`). The Video Expert reads
+    /// the text as Wan does: zero-padded to its `text_len`, nothing masked.
+    pub fn encode_text(&self, p: ParamValues<'_>, text: &TextInputs<'_>, state: Option<&[f32]>, batch: usize, a: &mut WamActs) {
+        let Some(token) = &self.state_token else {
+            return self.encode_context(p, text, batch, a);
+        };
+        let mut context = std::mem::take(&mut a.state_token);
+        token.forward(p, text, state.expect("a model with a state token needs the robot state"), batch, &mut context);
+        self.encode_context(p, &context.text(), batch, a);
+        a.state_token = context;
+    }
+
+    /// [`Self::encode_text`] of the whole context (the text, and the state token if any).
+    fn encode_context(&self, p: ParamValues<'_>, text: &TextInputs<'_>, batch: usize, a: &mut WamActs) {
         let (len, dt) = (self.config.video.text_len, self.config.video.text_dim);
         assert!(text.len <= len, "{} text tokens; the video expert reads at most {len}", text.len);
         let mut padded = vec![0.0; batch * len * dt];
@@ -466,12 +527,17 @@ impl WorldActionModel {
         for (st, gr) in streams.iter().zip(grads) {
             put_grads(*st, s, gr);
         }
-        self.video.embed_backward(p, g, self.grid(1), &a.video_current, &mut s.video_current);
-        self.video.embed_backward(p, g, self.grid(frames), &a.video_future, &mut s.video_future);
+        let text_grad = self.state_token.is_some();
+        self.video.embed_backward(p, g, self.grid(1), &a.video_current, text_grad, &mut s.video_current);
+        self.video.embed_backward(p, g, self.grid(frames), &a.video_future, text_grad, &mut s.video_future);
         if let Some(m) = &self.motion {
             m.embed_backward(p, g, &a.motion, &mut s.motion);
         }
-        self.action.embed_backward(p, g, &a.action, &mut s.action);
+        self.action.embed_backward(p, g, &a.action, text_grad, &mut s.action);
+        if let Some(t) = &self.state_token {
+            let len = self.config.video.text_len;
+            t.backward(p, g, &a.state_token, &[(&s.video_current.d_text[..], len), (&s.video_future.d_text[..], len), (&s.action.d_text[..], a.state_token.len)]);
+        }
     }
 
     fn blocks_ref<'a>(&self, s: Stream, a: &'a WamActs) -> &'a Vec<BlockActs> {

@@ -1,14 +1,15 @@
 //! The joint model on a tiny config: the attention pattern holds (no leak from the future
 //! video into motion and action, forward or backward), the deployment path (V0 once, cached)
 //! equals the training pass, gradients match finite differences, configs that cannot be
-//! joined are errors naming the field.
+//! joined are errors naming the field; the FastWAM-like model (no motion, a state token) reads
+//! the state through every expert's text.
 
 use wbwam_engine::params::ParamStore;
 use wbwam_models::action_expert::{ActionExpertConfig, ActionInputs};
 use wbwam_models::init::InitRng;
 use wbwam_models::motion_expert::{MotionExpertConfig, MotionInputs, TextInputs};
 use wbwam_models::video_expert::VideoExpertConfig;
-use wbwam_models::wam::{AttentionPattern, LatentShape, WamActs, WamConfig, WamInputs, WamOutputGrads, WamScratch, WorldActionModel};
+use wbwam_models::wam::{AttentionPattern, LatentShape, StateTokenConfig, WamActs, WamConfig, WamInputs, WamOutputGrads, WamScratch, WorldActionModel};
 
 const B: usize = 2;
 const L: usize = 4;
@@ -21,7 +22,16 @@ fn config() -> WamConfig {
         action: ActionExpertConfig { dim: 20, depth: 2, heads: 2, head_dim: 16, ffn_dim: 40, text_dim, ..ActionExpertConfig::preset("cpu").unwrap() },
         latent: LatentShape { height: 4, width: 4, future_frames: 3 },
         attention: AttentionPattern::paper(),
+        state_token: None,
     }
+}
+
+/// Floats of the FastWAM-like test model's state.
+const STATE: usize = 7;
+
+/// The FastWAM-like model of [`config`]'s sizes: video and action, the state as a text token.
+fn fastwam_config() -> WamConfig {
+    WamConfig { motion: None, attention: AttentionPattern::without_motion(), state_token: Some(StateTokenConfig { state_dim: STATE }), ..config() }
 }
 
 fn random(n: usize, seed: u64, std: f32) -> Vec<f32> {
@@ -92,7 +102,7 @@ fn model(c: WamConfig) -> (WorldActionModel, ParamStore) {
 /// (video, motion, action) velocities of the training pass.
 fn train_pass(m: &WorldActionModel, store: &ParamStore, x: &Batch) -> (Vec<f32>, Vec<f32>, Vec<f32>, WamActs) {
     let mut a = WamActs::default();
-    m.encode_text(store.values(), &x.text(), B, &mut a);
+    m.encode_text(store.values(), &x.text(), None, B, &mut a);
     m.forward(store.values(), &x.inputs(), &mut a);
     (a.video_future.out.clone(), a.motion.velocity().to_vec(), a.action.velocity().to_vec(), a)
 }
@@ -119,7 +129,7 @@ fn future_video_never_reaches_motion_or_action() {
 
     // Absent: the deployment path (V0 once, then motion and action over its cached keys).
     let mut d = WamActs::default();
-    m.encode_text(store.values(), &x.text(), B, &mut d);
+    m.encode_text(store.values(), &x.text(), None, B, &mut d);
     m.prefill(store.values(), B, &x.current, &mut d);
     m.denoise(store.values(), Some(&x.motion()), &x.action(), &mut d);
     let (dm, da) = (max_diff(&motion, d.motion.velocity()), max_diff(&action, d.action.velocity()));
@@ -248,4 +258,85 @@ fn query_flops_count_the_products_of_one_block_by_hand() {
     // text k,v 24, FFN 128, in and out 2*8*2 = 32: 856 MACs per step.
     let want = 2.0 * (8.0 + 296.0 + 2.0 * 856.0);
     assert_eq!(c.query_flops(4, 3, 2), want);
+}
+
+/// (video, action) velocities of the FastWAM-like model's training pass with `state (B, STATE)`.
+fn fastwam_pass(m: &WorldActionModel, store: &ParamStore, x: &Batch, state: &[f32]) -> (Vec<f32>, Vec<f32>, WamActs) {
+    let mut a = WamActs::default();
+    m.encode_text(store.values(), &x.text(), Some(state), B, &mut a);
+    m.forward(store.values(), &WamInputs { motion: None, ..x.inputs() }, &mut a);
+    (a.video_future.out.clone(), a.action.velocity().to_vec(), a)
+}
+
+#[test]
+fn the_fastwam_model_has_no_motion_and_reads_the_state_token() {
+    let c = fastwam_config();
+    let (m, mut store) = model(c.clone());
+    assert!(m.motion.is_none() && store.entries().iter().all(|e| !e.name.starts_with("motion.")));
+    let names: Vec<&str> = m.parts().iter().map(|(n, _)| *n).collect();
+    assert_eq!(names, ["video", "action", "state_token"]);
+    assert_eq!(store.entries().iter().filter(|e| e.name.starts_with("state_token.")).map(|e| e.len).sum::<usize>(), (STATE + 1) * 12);
+    assert_eq!(store.len(), c.param_count());
+
+    // The state reaches the video and the action.
+    let x = Batch::new(&config(), 4);
+    let state = random(B * STATE, 40, 1.0);
+    let (video, action, a) = fastwam_pass(&m, &store, &x, &state);
+    let (video2, action2, _) = fastwam_pass(&m, &store, &x, &random(B * STATE, 41, 1.0));
+    assert!(max_diff(&action, &action2) > 1e-4 && max_diff(&video, &video2) > 1e-4);
+
+    // Deployment (V0 once, then the action over its cache) equals the training pass.
+    let mut d = WamActs::default();
+    m.encode_text(store.values(), &x.text(), Some(&state), B, &mut d);
+    m.prefill(store.values(), B, &x.current, &mut d);
+    m.denoise(store.values(), None, &x.action(), &mut d);
+    assert!(max_diff(&action, d.action.velocity()) <= 1e-6);
+
+    // The state token's gradient against finite differences, the video's loss apart from the
+    // action's (the video's reaches the token through V0's and V1:H's text, the action's through
+    // its own and V0's), each within 2 % of its largest component.
+    let entries: Vec<_> = store.entries().iter().filter(|e| e.name.starts_with("state_token.")).cloned().collect();
+    let h = 1e-2f32;
+    for (wv, wa) in [(random(video.len(), 42, 1.0), vec![0.0; action.len()]), (vec![0.0; video.len()], random(action.len(), 43, 1.0))] {
+        let loss = |store: &ParamStore| -> f64 {
+            let (v, ac, _) = fastwam_pass(&m, store, &x, &state);
+            v.iter().zip(&wv).chain(ac.iter().zip(&wa)).map(|(x, y)| *x as f64 * *y as f64).sum()
+        };
+        store.zero_grad();
+        let (p, mut g) = store.split();
+        m.backward(p, &mut g, &a, &WamOutputGrads { video: &wv, motion: None, action: &wa }, &mut WamScratch::default());
+        let grad = store.grad.clone();
+        let mut pairs = vec![];
+        for e in &entries {
+            for i in (e.offset..e.offset + e.len).step_by(5) {
+                store.data[i] += h;
+                let up = loss(&store);
+                store.data[i] -= 2.0 * h;
+                let dn = loss(&store);
+                store.data[i] += h;
+                pairs.push((e.name.clone(), i, grad[i] as f64, (up - dn) / (2.0 * h as f64)));
+            }
+        }
+        let scale = pairs.iter().map(|p| p.3.abs()).fold(0.0, f64::max);
+        assert!(scale > 1e-4, "the loss reaches the state token: {scale}");
+        for (name, i, an, fd) in &pairs {
+            assert!((an - fd).abs() < 2e-2 * scale, "{name} [{i}]: {an} vs {fd} (largest {scale})");
+        }
+    }
+}
+
+#[test]
+fn the_paper_model_has_no_state_input() {
+    let (m, store) = model(config());
+    assert!(m.state_token.is_none() && store.entries().iter().all(|e| !e.name.starts_with("state_token.")));
+    let x = Batch::new(&config(), 5);
+    let (_, _, action, _) = train_pass(&m, &store, &x);
+    let mut a = WamActs::default();
+    m.encode_text(store.values(), &x.text(), Some(&random(B * STATE, 44, 1.0)), B, &mut a);
+    m.forward(store.values(), &x.inputs(), &mut a);
+    assert_eq!(action, a.action.velocity());
+    // A config with both the motion stream and the state token is refused, by the field.
+    let c = WamConfig { state_token: Some(StateTokenConfig { state_dim: STATE }), ..config() };
+    let e = WorldActionModel::new(c, &mut ParamStore::new()).unwrap_err().to_string();
+    assert!(e.starts_with("state_token:"), "{e}");
 }

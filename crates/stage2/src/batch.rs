@@ -7,17 +7,21 @@
 //! motion   history t-15..t (before the start: the first frame repeated), future t+1..t+32 via G_e,
 //!          normalized by the Stage I checkpoint's normalizer (the future as its target: delta)
 //! action   steps t..t+31, z-scored
+//! state    the 29 joint positions at t, z-scored (the FastWAM-like model's state token)
 //! ```
 //!
 //! Every stream draws its own flow time, `sigma = phi_s(u)`, `u ~ U(0, 1)`, with its shift `s`
 //! ([`wbwam_models::flow`]: sigma = 1 is noise). Past the episode's end a stream repeats its last
 //! real value and its mask is 0, so the masked loss ignores it.
 
+use wbwam_models::action_expert::ActionInputs;
 use wbwam_models::flow;
 use wbwam_models::init::InitRng;
+use wbwam_models::motion_expert::{MotionInputs, TextInputs};
+use wbwam_models::wam::WamInputs;
 use wbwam_stage1::batch::Normalizer;
 
-use crate::data::{Demos, FUTURE_LATENTS};
+use crate::data::{Demos, FUTURE_LATENTS, JOINTS};
 
 /// Motion frames of the history and of the future.
 pub const HISTORY: usize = 16;
@@ -87,6 +91,8 @@ pub struct Batch {
     pub motion: NoisedStream,
     /// `(B, 32, 34)`.
     pub action: NoisedStream,
+    /// `(B, 29)`: the joint positions at the start frame, z-scored.
+    pub state: Vec<f32>,
     /// `(B, L, text_dim)`, zero-padded.
     pub text: Vec<f32>,
     /// `(B, L)`.
@@ -136,6 +142,8 @@ impl Batch {
             normalizer.normalize_future(&last_hist, &mut fut);
             x.motion.clean.extend(fut);
             x.motion.mask.extend((1..=FUTURE).flat_map(|k| std::iter::repeat_n(if t + k <= last { 1.0 } else { 0.0 }, POSE)));
+            let state = ep.states.len() / ep.frames;
+            demos.joints.standardize_into(&ep.states[t * state..t * state + JOINTS], &mut x.state);
             // Actions t..t+31.
             for k in 0..STEPS {
                 let f = (t + k).min(last);
@@ -148,6 +156,24 @@ impl Batch {
         x.action.noise(b, STEPS * ACTION, shifts[2], rng);
         x.set_text(demos, samples);
         x
+    }
+
+    /// The instructions' tokens as the model reads them.
+    pub fn text_inputs(&self) -> TextInputs<'_> {
+        TextInputs { tokens: &self.text, mask: &self.text_mask, len: self.text_len }
+    }
+
+    /// The model's training inputs: V0 clean, every other stream noised at its flow time.
+    pub fn inputs(&self) -> WamInputs<'_> {
+        let b = self.batch;
+        WamInputs {
+            batch: b,
+            current: &self.current,
+            future: &self.video.noisy,
+            sigma_video: &self.video.sigma,
+            motion: Some(MotionInputs { batch: b, history: &self.history, noisy_future: &self.motion.noisy, sigma: &self.motion.sigma }),
+            action: ActionInputs { batch: b, noisy_actions: &self.action.noisy, sigma: &self.action.sigma },
+        }
     }
 
     /// The instructions' tokens, zero-padded to the longest.

@@ -6,9 +6,11 @@
 //!   config.toml                  the run's stage2.toml, paths resolved
 //!   model.json                   the WamConfig (every expert's sizes, the attention pattern)
 //!   model.safetensors            every expert's tensors, under `video.`, `motion.`, `action.`
-//!   optimizer.{video,motion,action}.safetensors   each expert's AdamW state
+//!                                (the FastWAM-like model: `video.`, `action.`, `state_token.`)
+//!   optimizer.{PART}.safetensors each part's AdamW state (`WorldActionModel::parts`)
 //!   motion_normalizer.json       the Stage I checkpoint's motion normalizer
 //!   actions.json                 action names, mean and std (the z-scoring)
+//!   joints.json                  the joint positions' names, mean and std (a model with a state token)
 //!   codec.safetensors            the video codec
 //!   adapter/                     G_e
 //!   state.json                   step, seed (what --resume needs)
@@ -28,21 +30,8 @@ use wbwam_train::optimizer;
 use wbwam_video::codec::PcaCodec;
 
 use crate::config::Stage2Config;
+use crate::data::ColumnStats;
 use crate::{Result, Stage2Error};
-
-/// The experts in checkpoint order, with their parameter prefixes.
-pub const EXPERTS: [&str; 3] = ["video", "motion", "action"];
-
-/// The z-scoring of the actions.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ActionStats {
-    /// The 34 names.
-    pub names: Vec<String>,
-    /// Mean per dimension.
-    pub mean: Vec<f32>,
-    /// Standard deviation per dimension.
-    pub std: Vec<f32>,
-}
 
 /// Progress saved with a checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -64,7 +53,9 @@ pub struct Checkpoint {
     /// The motion normalizer.
     pub normalizer: Normalizer,
     /// The action z-scoring.
-    pub actions: ActionStats,
+    pub actions: ColumnStats,
+    /// The joint positions' z-scoring, if the model has a state token.
+    pub joints: Option<ColumnStats>,
     /// The video codec.
     pub codec: PcaCodec,
     /// G_e.
@@ -85,12 +76,14 @@ pub struct Contents<'a> {
     pub model: &'a WorldActionModel,
     /// Its parameters.
     pub store: &'a ParamStore,
-    /// One optimizer per expert, in [`EXPERTS`] order (the motion one absent without motion).
+    /// One optimizer per part of the model, in [`WorldActionModel::parts`] order.
     pub optimizers: &'a [AdamW],
     /// The motion normalizer.
     pub normalizer: &'a Normalizer,
     /// The action z-scoring.
-    pub actions: &'a ActionStats,
+    pub actions: &'a ColumnStats,
+    /// The joint positions' z-scoring (a model with a state token).
+    pub joints: Option<&'a ColumnStats>,
     /// The codec.
     pub codec: &'a PcaCodec,
     /// G_e.
@@ -111,21 +104,19 @@ pub fn save(dir: &Path, c: &Contents<'_>) -> Result<()> {
     write("model.json", &json(&c.model.config))?;
     let meta = HashMap::from([("format".to_string(), "wbwam-stage2".to_string()), ("step".to_string(), c.state.step.to_string())]);
     write("model.safetensors", &c.store.to_safetensors(Some(meta)))?;
-    for (name, opt) in present_experts(c.model).iter().zip(c.optimizers) {
+    for ((name, _), opt) in c.model.parts().iter().zip(c.optimizers) {
         write(&format!("optimizer.{name}.safetensors"), &optimizer::to_bytes(opt))?;
     }
     write("motion_normalizer.json", &json(c.normalizer))?;
     write("actions.json", &json(c.actions))?;
+    if let Some(joints) = c.joints {
+        write("joints.json", &json(joints))?;
+    }
     write("codec.safetensors", &c.codec.to_bytes())?;
     write("state.json", &json(c.state))?;
     c.adapter.save(&partial.path().join("adapter"))?;
     partial.commit().map_err(|e| cerr(dir, e.to_string()))?;
     Ok(())
-}
-
-/// The experts a model has, in [`EXPERTS`] order.
-pub fn present_experts(model: &WorldActionModel) -> Vec<&'static str> {
-    EXPERTS.into_iter().filter(|e| *e != "motion" || model.motion.is_some()).collect()
 }
 
 fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
@@ -150,24 +141,32 @@ pub fn load(dir: &Path) -> Result<Checkpoint> {
     let mut store = ParamStore::new();
     let model = WorldActionModel::new(wam, &mut store)?;
     store.load(&dir.join("model.safetensors"))?;
+    let joints: Option<ColumnStats> = model.state_token.as_ref().map(|_| read_json(&dir.join("joints.json"))).transpose()?;
+    if let (Some(j), Some(s)) = (&joints, &model.config.state_token) {
+        if j.mean.len() != s.state_dim || j.std.len() != s.state_dim {
+            return Err(cerr(&dir.join("joints.json"), format!("{} means and {} stds for the state token's {} joints", j.mean.len(), j.std.len(), s.state_dim)));
+        }
+    }
     Ok(Checkpoint {
         config,
         model,
         store,
         normalizer: read_json(&dir.join("motion_normalizer.json"))?,
         actions: read_json(&dir.join("actions.json"))?,
+        joints,
         codec: PcaCodec::load(&dir.join("codec.safetensors"))?,
         adapter: AdapterCheckpoint::load(&dir.join("adapter"))?,
         state: read_json(&dir.join("state.json"))?,
     })
 }
 
-/// Each present expert's AdamW state, sized by its scalars.
+/// Each part's AdamW state, sized by its scalars.
 pub fn load_optimizers(dir: &Path, model: &WorldActionModel, sizes: &[usize]) -> Result<Vec<AdamW>> {
-    present_experts(model)
+    model
+        .parts()
         .iter()
         .zip(sizes)
-        .map(|(name, &n)| {
+        .map(|((name, _), &n)| {
             let path = dir.join(format!("optimizer.{name}.safetensors"));
             optimizer::load(&path, n).map_err(|e| cerr(&e.path, e.message))
         })

@@ -8,7 +8,7 @@
 //! fraction = 1.0                              # of every task's training episodes
 //!
 //! [model]
-//! variant = "full"                            # full | no-motion-to-action
+//! variant = "full"                            # full | no-motion-to-action | fastwam
 //! stage1 = "runs/s17-mirror/checkpoint"       # the Motion Expert's checkpoint (and its normalizer)
 //! pretrained_motion = true                    # false: the Motion Expert from scratch
 //!
@@ -70,6 +70,9 @@ pub enum Variant {
     Full,
     /// The ablation `w/o Motion->Action`: action queries do not see the motion keys.
     NoMotionToAction,
+    /// The FastWAM-like baseline: video and action, no motion stream; the current 29 joint
+    /// positions (standardized, no root pose) as one more token of each expert's text context.
+    Fastwam,
 }
 
 /// The model section.
@@ -79,10 +82,12 @@ pub struct ModelSection {
     /// The variant.
     #[serde(default = "default_variant")]
     pub variant: Variant,
-    /// The Stage I checkpoint: the Motion Expert's preset, normalizer and future target, and its
-    /// weights when `pretrained_motion`.
+    /// The Stage I checkpoint: the Motion Expert's preset (whose depth and heads every expert
+    /// takes, in every variant), normalizer and future target, and its weights when
+    /// `pretrained_motion`.
     pub stage1: PathBuf,
-    /// Initialize the Motion Expert from `stage1`'s weights (false: from scratch, same normalizer).
+    /// Initialize the Motion Expert from `stage1`'s weights (false: from scratch, same normalizer;
+    /// no effect in `fastwam`, which has none).
     #[serde(default = "yes")]
     pub pretrained_motion: bool,
     /// Video Expert preset (`cpu`).
@@ -250,6 +255,18 @@ mod tests {
         assert_eq!(c.data.demos, [PathBuf::from("/cfg/d")]);
         assert_eq!(c.model.stage1, PathBuf::from("/cfg/s"));
         assert_eq!((c.model.variant, c.train.batch, c.train.shifts, c.train.betas), (Variant::Full, 32, [5.0, 1.0, 5.0], [0.9, 0.95]));
+        let c = Stage2Config::parse(&MINIMAL.replace("stage1 = \"s\"", "stage1 = \"s\"\nvariant = \"fastwam\""), Path::new("x.toml")).unwrap();
+        assert_eq!(c.model.variant, Variant::Fastwam);
+    }
+
+    #[test]
+    fn the_shipped_configs_parse_and_name_every_variant() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        for name in ["stage2-sim.toml", "stage2-sim-2task.toml"] {
+            let text = std::fs::read_to_string(dir.join(name)).unwrap();
+            Stage2Config::parse(&text, &dir.join(name)).unwrap();
+            assert!(text.contains("# full | no-motion-to-action | fastwam"), "{name}");
+        }
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! The demonstrations as Stage II reads them: per episode the 30 Hz states, the actions
 //! (z-scored with the datasets' stats), the motion through the frozen G_e (29 joints -> 63-D),
-//! the instruction, and the video latents of the fitted codec.
+//! the instruction, and the video latents of the fitted codec; the joint positions' z-scoring
+//! (the FastWAM-like model's state token) from the same stats.
 //!
 //! Latent cache. A sample at frame `t` needs the current latent of frame `t` and the 8 group
 //! latents of frames `t+1..t+4, ..., t+29..t+32`. Samples start at every `stride`-th frame, so
@@ -14,6 +15,7 @@
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 use wbwam_adapter::checkpoint::AdapterCheckpoint;
 use wbwam_lerobot::{read_lerobot_columns, read_lerobot_info};
 use wbwam_text::{TextEmbedding, TextEncoder};
@@ -26,6 +28,29 @@ use crate::{Result, Stage2Error};
 pub const JOINTS: usize = 29;
 /// Future latent frames of a sample (a 32-step chunk at 4 frames a latent).
 pub const FUTURE_LATENTS: usize = 8;
+/// Floats of an action (the G1 suite's 34-D table).
+const ACTION: usize = 34;
+/// The smallest standard deviation of a joint position's z-scoring, rad (a joint that barely
+/// moves in the demonstrations is not blown up).
+const MIN_JOINT_STD: f32 = 0.01;
+
+/// The z-scoring of named columns: `(x - mean) / std` per column.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ColumnStats {
+    /// The columns' names.
+    pub names: Vec<String>,
+    /// Mean per column.
+    pub mean: Vec<f32>,
+    /// Standard deviation per column.
+    pub std: Vec<f32>,
+}
+
+impl ColumnStats {
+    /// `values` (one value per column) z-scored, appended to `out`.
+    pub fn standardize_into(&self, values: &[f32], out: &mut Vec<f32>) {
+        out.extend(values.iter().zip(&self.mean).zip(&self.std).map(|((x, m), s)| (x - m) / s));
+    }
+}
 
 /// Which side of the split an episode is on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -117,6 +142,9 @@ pub struct Demos {
     pub action_mean: Vec<f32>,
     /// See `action_mean`.
     pub action_std: Vec<f32>,
+    /// The 29 joint positions' z-scoring (`norm_stats.json`'s state, pooled as the actions', the
+    /// std at least 0.01 rad): the FastWAM-like model's state token reads them so.
+    pub joints: ColumnStats,
     /// Samples start at every `stride`-th frame.
     pub stride: usize,
     /// Floats of one latent `(48, h, w)`.
@@ -137,15 +165,51 @@ fn data_err(path: &Path, message: impl Into<String>) -> Stage2Error {
     Stage2Error::Data { path: path.to_path_buf(), message: message.into() }
 }
 
-/// `norm_stats.json` (openpi's layout): the actions' mean and std.
-fn action_stats(root: &Path) -> Result<(Vec<f32>, Vec<f32>)> {
+/// `norm_stats.json` (openpi's layout): the mean and std of the first `dim` components of
+/// `feature` (`actions`, `state`).
+fn norm_stats(root: &Path, feature: &str, dim: usize) -> Result<(Vec<f32>, Vec<f32>)> {
     let path = root.join("meta").join("norm_stats.json");
     let text = std::fs::read_to_string(&path).map_err(|source| Stage2Error::Io { path: path.clone(), source })?;
     let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| data_err(&path, e.to_string()))?;
     let get = |k: &str| -> Result<Vec<f32>> {
-        v["norm_stats"]["actions"][k].as_array().map(|a| a.iter().filter_map(|x| x.as_f64()).map(|x| x as f32).collect()).ok_or_else(|| data_err(&path, format!("no norm_stats.actions.{k}")))
+        let values: Vec<f32> = v["norm_stats"][feature][k].as_array().ok_or_else(|| data_err(&path, format!("no norm_stats.{feature}.{k}")))?.iter().filter_map(|x| x.as_f64()).map(|x| x as f32).collect();
+        if values.len() < dim {
+            return Err(data_err(&path, format!("norm_stats.{feature}.{k} has {} numbers, not at least {dim}", values.len())));
+        }
+        Ok(values[..dim].to_vec())
     };
     Ok((get("mean")?, get("std")?))
+}
+
+/// Per-component mean and std pooled over datasets, each weighing by its episodes (the datasets
+/// are of similar length).
+struct Pooled {
+    mean: Vec<f64>,
+    square: Vec<f64>,
+    weight: f64,
+}
+
+impl Pooled {
+    fn new(dim: usize) -> Pooled {
+        Pooled { mean: vec![0.0; dim], square: vec![0.0; dim], weight: 0.0 }
+    }
+
+    /// One dataset's `(mean, std)` of `episodes` episodes.
+    fn add(&mut self, (m, s): &(Vec<f32>, Vec<f32>), episodes: usize) {
+        let w = episodes as f64;
+        for j in 0..self.mean.len() {
+            self.mean[j] += w * m[j] as f64;
+            self.square[j] += w * ((s[j] as f64).powi(2) + (m[j] as f64).powi(2));
+        }
+        self.weight += w;
+    }
+
+    /// The pooled mean and std, the std at least `min_std`.
+    fn finish(&self, min_std: f32) -> (Vec<f32>, Vec<f32>) {
+        let mean: Vec<f64> = self.mean.iter().map(|m| m / self.weight).collect();
+        let std = self.square.iter().zip(&mean).map(|(q, m)| ((q / self.weight - m * m).max(0.0).sqrt() as f32).max(min_std)).collect();
+        (mean.into_iter().map(|m| m as f32).collect(), std)
+    }
 }
 
 /// The `meta/episodes.jsonl` lines: episode index -> instruction.
@@ -173,15 +237,16 @@ impl Demos {
         let side = codec.image_size();
         let latent_len: usize = codec.latent_shape().iter().product();
         let mut jobs = vec![];
-        let (mut mean, mut var, mut weight) = (vec![0.0f64; 34], vec![0.0f64; 34], 0.0f64);
-        let mut action_names = vec![];
+        let (mut actions, mut joints) = (Pooled::new(ACTION), Pooled::new(JOINTS));
+        let (mut action_names, mut joint_names) = (vec![], vec![]);
         let mut instructions: Vec<String> = vec![];
         for (task, dir) in dirs.iter().enumerate() {
             let info = read_lerobot_info(dir)?;
             let videos = dataset_videos(dir, None)?;
             let text = instructions_of(dir)?;
-            let (m, s) = action_stats(dir)?;
             let n = videos.episodes.len();
+            actions.add(&norm_stats(dir, "actions", ACTION)?, n);
+            joints.add(&norm_stats(dir, "state", JOINTS)?, n);
             let held = heldout_count(n, heldout);
             let kept = (((n - held) as f64 * fraction).round() as usize).max(1);
             for (k, (index, mp4)) in videos.episodes.iter().enumerate() {
@@ -193,19 +258,14 @@ impl Demos {
                 });
                 jobs.push((task, *index, split, id, info.episode_path(*index)?, mp4.clone(), info.state_names.clone()));
             }
-            // Pooled stats: each task weighs by its episodes (the datasets are of similar length).
-            let w = n as f64;
-            for j in 0..34.min(m.len()) {
-                mean[j] += w * m[j] as f64;
-                var[j] += w * ((s[j] as f64).powi(2) + (m[j] as f64).powi(2));
-            }
-            weight += w;
             if action_names.is_empty() {
                 action_names = read_action_names(dir)?;
+                joint_names = info.state_names.iter().take(JOINTS).cloned().collect();
             }
         }
-        let action_mean: Vec<f32> = mean.iter().map(|m| (m / weight) as f32).collect();
-        let action_std: Vec<f32> = var.iter().zip(&mean).map(|(v, m)| ((v / weight - (m / weight).powi(2)).max(0.0).sqrt() as f32).max(1e-3)).collect();
+        let (action_mean, action_std) = actions.finish(1e-3);
+        let (mean, std) = joints.finish(MIN_JOINT_STD);
+        let joints = ColumnStats { names: joint_names, mean, std };
         let done = std::sync::atomic::AtomicUsize::new(0);
         let total = jobs.len();
         let episodes: Vec<Episode> = jobs
@@ -216,13 +276,13 @@ impl Demos {
                 let (sd, states) = column("observation.state")?;
                 let (ad, mut actions) = column("action")?;
                 let frames = cols.rows;
-                if sd != names.len() || ad != 34 || states.len() != frames * sd || actions.len() != frames * ad {
+                if sd != names.len() || sd < JOINTS || ad != ACTION || states.len() != frames * sd || actions.len() != frames * ad {
                     return Err(data_err(&parquet, format!("state {sd}-D, action {ad}-D over {frames} rows: not the G1 suite's 36 and 34")));
                 }
                 let joints: Vec<f32> = states.chunks_exact(sd).flat_map(|r| r[..JOINTS].to_vec()).collect();
                 let motion = adapter.apply_named(&names[..JOINTS], &joints).map_err(|e| data_err(&parquet, e.to_string()))?;
-                for row in actions.chunks_exact_mut(34) {
-                    for j in 0..34 {
+                for row in actions.chunks_exact_mut(ACTION) {
+                    for j in 0..ACTION {
                         row[j] = (row[j] - action_mean[j]) / action_std[j];
                     }
                 }
@@ -238,7 +298,7 @@ impl Demos {
             .collect::<Result<_>>()?;
         let refs: Vec<&str> = instructions.iter().map(String::as_str).collect();
         let embeddings = encoder.encode(&refs)?;
-        Ok(Demos { tasks: dirs.to_vec(), episodes, instructions, embeddings, action_names, action_mean, action_std, stride, latent_len })
+        Ok(Demos { tasks: dirs.to_vec(), episodes, instructions, embeddings, action_names, action_mean, action_std, joints, stride, latent_len })
     }
 
     /// The `(episode, start frame)` samples of a split, in order.

@@ -4,7 +4,8 @@
 //!
 //! - actions: mean |error| per group of the 34-D table (in the table's units), grip and mode
 //!   accuracy (the prediction snapped to the nearest value the demonstrations use);
-//! - motion: geodesic MPJRE (degrees) at H16 and H32 against Static (the last history frame held);
+//! - motion: geodesic MPJRE (degrees) at H16 and H32 against Static (the last history frame held),
+//!   absent for a model without a motion stream (Static is the data's and stays);
 //! - video: PSNR (dB) of the decoded predicted latents against the decoded true latents.
 //!
 //! Padded steps past an episode's end are left out of every figure.
@@ -16,7 +17,7 @@ use wbwam_engine::params::ParamStore;
 use wbwam_models::action_expert::ActionInputs;
 use wbwam_models::flow;
 use wbwam_models::init::InitRng;
-use wbwam_models::motion_expert::{MotionInputs, TextInputs};
+use wbwam_models::motion_expert::MotionInputs;
 use wbwam_models::wam::{WamActs, WamInputs, WorldActionModel};
 use wbwam_motion::mpjre_degrees;
 use wbwam_stage1::batch::Normalizer;
@@ -36,10 +37,10 @@ pub struct OfflineMetrics {
     pub grip_accuracy: f64,
     /// Mode commands matching, fraction.
     pub mode_accuracy: f64,
-    /// Motion MPJRE (degrees) over the first 16 future frames.
-    pub mpjre_h16: f64,
+    /// Motion MPJRE (degrees) over the first 16 future frames; absent without a motion stream.
+    pub mpjre_h16: Option<f64>,
     /// Over all 32.
-    pub mpjre_h32: f64,
+    pub mpjre_h32: Option<f64>,
     /// Static's MPJRE at H16 (the last history frame held).
     pub static_h16: f64,
     /// Static's at H32.
@@ -52,13 +53,15 @@ impl OfflineMetrics {
     /// The figures in one line.
     pub fn summary(&self) -> String {
         let groups: Vec<String> = self.action_error.iter().map(|(g, e)| format!("{g} {e:.3}")).collect();
+        let motion = match (self.mpjre_h16, self.mpjre_h32) {
+            (Some(h16), Some(h32)) => format!("H16 {h16:.2} / H32 {h32:.2} deg"),
+            _ => "absent (no motion stream)".to_string(),
+        };
         format!(
-            "action |err| {}; grip {:.1} %, mode {:.1} %; motion MPJRE H16 {:.2} / H32 {:.2} deg (Static {:.2} / {:.2}); latent PSNR {:.2} dB; {} samples",
+            "action |err| {}; grip {:.1} %, mode {:.1} %; motion MPJRE {motion} (Static {:.2} / {:.2} deg); latent PSNR {:.2} dB; {} samples",
             groups.join(", "),
             100.0 * self.grip_accuracy,
             100.0 * self.mode_accuracy,
-            self.mpjre_h16,
-            self.mpjre_h32,
             self.static_h16,
             self.static_h32,
             self.latent_psnr_db,
@@ -101,7 +104,8 @@ pub struct EvalModel<'a> {
 }
 
 /// Samples every stream of `chunk` jointly (V0 clean) from noise seeded by `seed`: the batch (its
-/// clean values and masks) and the sampled video `(B, C, 8, h, w)`, motion and action.
+/// clean values and masks) and the sampled video `(B, C, 8, h, w)`, motion (its starting noise
+/// without a motion stream) and action.
 fn sample_streams(m: &EvalModel<'_>, demos: &Demos, chunk: &[(usize, usize)], seed: u64, acts: &mut WamActs) -> (Batch, Vec<f32>, Vec<f32>, Vec<f32>) {
     let b = chunk.len();
     let mut rng = InitRng::new(0xE7A1_5000 + seed);
@@ -111,7 +115,7 @@ fn sample_streams(m: &EvalModel<'_>, demos: &Demos, chunk: &[(usize, usize)], se
     rng.normal(&mut mo, 1.0);
     rng.normal(&mut a, 1.0);
     let p = m.store.values();
-    m.model.encode_text(p, &TextInputs { tokens: &x.text, mask: &x.text_mask, len: x.text_len }, b, acts);
+    m.model.encode_text(p, &x.text_inputs(), Some(&x.state), b, acts);
     let grids: Vec<Vec<f32>> = m.shifts.iter().map(|&s| flow::shifted_euler_grid(m.steps, s)).collect();
     for i in 0..m.steps {
         let (sv, sm, sa) = (vec![grids[0][i]; b], vec![grids[1][i]; b], vec![grids[2][i]; b]);
@@ -167,7 +171,8 @@ pub fn offline_metrics(m: &EvalModel<'_>, demos: &Demos, samples: &[(usize, usiz
     let (grip_values, mode_values) = (discrete("grip_left"), discrete("mode"));
     let mut err_sum: BTreeMap<String, (f64, f64)> = BTreeMap::new();
     let (mut grip, mut mode) = ((0usize, 0usize), (0usize, 0usize));
-    let (mut mp, mut st) = ([0.0f64; 2], [0.0f64; 2]);
+    // The model's MPJRE sums at H16 and H32, if it has a motion stream; Static's.
+    let (mut mp, mut st) = (m.model.motion.as_ref().map(|_| [0.0f64; 2]), [0.0f64; 2]);
     let mut motion_n = [0usize; 2];
     let (mut sse, mut cells) = (0.0f64, 0usize);
     let mut acts = WamActs::default();
@@ -198,12 +203,16 @@ pub fn offline_metrics(m: &EvalModel<'_>, demos: &Demos, samples: &[(usize, usiz
                     }
                 }
             }
-            // Motion: de-normalize from the last history frame; score the real frames.
+            // Motion: de-normalize from the last history frame; score the real frames (Static
+            // whatever the model).
             let ep = &demos.episodes[e];
             let last = ep.frames - 1;
             let last_hist = ep.motion[t.min(last) * 63..(t.min(last) + 1) * 63].to_vec();
-            let mut pred = mo[s * FUTURE * 63..(s + 1) * FUTURE * 63].to_vec();
-            m.normalizer.denormalize_future(&last_hist, &mut pred);
+            let pred = mp.map(|_| {
+                let mut pred = mo[s * FUTURE * 63..(s + 1) * FUTURE * 63].to_vec();
+                m.normalizer.denormalize_future(&last_hist, &mut pred);
+                pred
+            });
             for (h, horizon) in [16usize, 32].into_iter().enumerate() {
                 let real = (1..=horizon).take_while(|k| t + k <= last).count();
                 if real == 0 {
@@ -211,7 +220,9 @@ pub fn offline_metrics(m: &EvalModel<'_>, demos: &Demos, samples: &[(usize, usiz
                 }
                 let truth = &ep.motion[(t + 1) * 63..(t + 1 + real) * 63];
                 let held: Vec<f32> = last_hist.repeat(real);
-                mp[h] += mpjre_degrees(&pred[..real * 63], truth) * real as f64;
+                if let (Some(mp), Some(pred)) = (mp.as_mut(), &pred) {
+                    mp[h] += mpjre_degrees(&pred[..real * 63], truth) * real as f64;
+                }
                 st[h] += mpjre_degrees(&held, truth) * real as f64;
                 motion_n[h] += real;
             }
@@ -238,8 +249,8 @@ pub fn offline_metrics(m: &EvalModel<'_>, demos: &Demos, samples: &[(usize, usiz
         action_error: err_sum.into_iter().map(|(g, (s, n))| (g, s / n.max(1.0))).collect(),
         grip_accuracy: grip.0 as f64 / grip.1.max(1) as f64,
         mode_accuracy: mode.0 as f64 / mode.1.max(1) as f64,
-        mpjre_h16: mp[0] / motion_n[0].max(1) as f64,
-        mpjre_h32: mp[1] / motion_n[1].max(1) as f64,
+        mpjre_h16: mp.map(|mp| mp[0] / motion_n[0].max(1) as f64),
+        mpjre_h32: mp.map(|mp| mp[1] / motion_n[1].max(1) as f64),
         static_h16: st[0] / motion_n[0].max(1) as f64,
         static_h32: st[1] / motion_n[1].max(1) as f64,
         latent_psnr_db: 10.0 * (255.0f64 * 255.0 / mse.max(1e-12)).log10(),

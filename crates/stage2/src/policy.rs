@@ -9,9 +9,14 @@
 //! actions        -> un-z-scored: a 32 x 34 chunk
 //! ```
 //!
+//! The FastWAM-like model has no motion stream: instead of the motion history, the current
+//! state's 29 joint positions, z-scored with the checkpoint's `joints.json`, become its state
+//! token, and the Euler steps run the action alone.
+//!
 //! The starting noise of query `q` of episode `e` comes from a generator seeded by
-//! `(seed, e, q)`, so a rollout replays exactly. No raw robot state beyond the joints' motion
-//! history reaches the model.
+//! `(seed, e, q)`, so a rollout replays exactly. No raw robot state beyond the joints (their
+//! motion history, or the FastWAM-like model's current positions) reaches the model; the root
+//! pose never does.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -28,8 +33,8 @@ use wbwam_text::{TextEmbedding, TextEncoder};
 use wbwam_video::codec::{PcaCodec, VideoCodec};
 
 use crate::batch::{FUTURE, HISTORY, STEPS};
-use crate::checkpoint::{self, ActionStats};
-use crate::data::JOINTS;
+use crate::checkpoint;
+use crate::data::{ColumnStats, JOINTS};
 use crate::Result;
 
 /// Where one query's time went, milliseconds.
@@ -39,7 +44,7 @@ pub struct QueryTiming {
     pub prompt_ms: f64,
     /// Resizing and encoding the image into V0.
     pub image_ms: f64,
-    /// G_e over the 16 history states.
+    /// G_e over the 16 history states (0 without a motion stream), or the joints' z-scoring.
     pub adapter_ms: f64,
     /// The text projections and V0 through every layer.
     pub prefill_ms: f64,
@@ -54,7 +59,8 @@ pub struct Stage2Policy {
     model: WorldActionModel,
     store: ParamStore,
     normalizer: wbwam_stage1::batch::Normalizer,
-    actions: ActionStats,
+    actions: ColumnStats,
+    joints: Option<ColumnStats>,
     codec: PcaCodec,
     adapter: wbwam_adapter::checkpoint::AdapterCheckpoint,
     encoder: Box<dyn TextEncoder>,
@@ -93,6 +99,7 @@ impl Stage2Policy {
             store: ck.store,
             normalizer: ck.normalizer,
             actions: ck.actions,
+            joints: ck.joints,
             codec: ck.codec,
             adapter: ck.adapter,
             encoder,
@@ -152,21 +159,35 @@ impl Policy for Stage2Policy {
         if obs.state.len() < JOINTS {
             return Err(server_err(format!("a state of {} values has no {JOINTS} joints", obs.state.len())));
         }
-        let joints: Vec<f32> = obs.state_history.iter().flat_map(|s| s[..JOINTS].to_vec()).collect();
-        let mut history = self.adapter.apply_named(&self.joint_names, &joints).map_err(server_err)?;
-        debug_assert_eq!(history.len(), HISTORY * 63);
-        self.normalizer.normalize_history(&mut history);
+        let history = match self.model.motion {
+            Some(_) => {
+                let joints: Vec<f32> = obs.state_history.iter().flat_map(|s| s[..JOINTS].to_vec()).collect();
+                let mut history = self.adapter.apply_named(&self.joint_names, &joints).map_err(server_err)?;
+                debug_assert_eq!(history.len(), HISTORY * 63);
+                self.normalizer.normalize_history(&mut history);
+                Some(history)
+            }
+            None => None,
+        };
+        // `(1, 29)`: the state token's input, in a model with one.
+        let state = self.joints.as_ref().map(|j| {
+            let mut state = Vec::with_capacity(JOINTS);
+            j.standardize_into(&obs.state[..JOINTS], &mut state);
+            state
+        });
         timing.adapter_ms = ms(t);
 
         let t = Instant::now();
         let p = self.store.values();
         let mask = vec![true; text.len];
-        self.model.encode_text(p, &TextInputs { tokens: &text.tokens, mask: &mask, len: text.len }, 1, &mut self.acts);
+        self.model.encode_text(p, &TextInputs { tokens: &text.tokens, mask: &mask, len: text.len }, state.as_deref(), 1, &mut self.acts);
         self.model.prefill(p, 1, &current, &mut self.acts);
         timing.prefill_ms = ms(t);
 
         let mut rng = InitRng::new(self.seed ^ (self.episode << 32) ^ self.query.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         self.query += 1;
+        // The motion's noise is drawn without a motion stream too, so every variant's action
+        // starts from the same noise (without one it stays unused: the model returns no motion).
         let (mut motion, mut action) = (vec![0.0f32; FUTURE * 63], vec![0.0f32; STEPS * 34]);
         rng.normal(&mut motion, 1.0);
         rng.normal(&mut action, 1.0);
@@ -174,8 +195,8 @@ impl Policy for Stage2Policy {
         for i in 0..self.steps {
             let t = Instant::now();
             let (sm, sa) = ([grid_m[i]], [grid_a[i]]);
-            let mi = MotionInputs { batch: 1, history: &history, noisy_future: &motion, sigma: &sm };
-            self.model.denoise(p, Some(&mi), &ActionInputs { batch: 1, noisy_actions: &action, sigma: &sa }, &mut self.acts);
+            let mi = history.as_ref().map(|history| MotionInputs { batch: 1, history, noisy_future: &motion, sigma: &sm });
+            self.model.denoise(p, mi.as_ref(), &ActionInputs { batch: 1, noisy_actions: &action, sigma: &sa }, &mut self.acts);
             let (dm, da) = (grid_m[i + 1] - grid_m[i], grid_a[i + 1] - grid_a[i]);
             motion.iter_mut().zip(self.acts.motion.velocity()).for_each(|(x, v)| *x += dm * v);
             action.iter_mut().zip(self.acts.action.velocity()).for_each(|(x, v)| *x += da * v);
