@@ -4,7 +4,7 @@ use std::num::NonZeroUsize;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use wbwam_sim::eval::{evaluate_agent, evaluate_policy, summary_table, write_expert_views, write_scene, write_summaries, EvalOptions, PolicyAgent, CHUNK_ROWS};
+use wbwam_sim::eval::{evaluate_agent, evaluate_policy, paired_difference, summary_table, write_expert_views, write_scene, write_summaries, EvalOptions, PolicyAgent, ScoredTask, CHUNK_ROWS};
 use wbwam_sim::task::{TaskKind, TaskSet};
 
 /// The `wbwam sim` subcommands.
@@ -69,6 +69,15 @@ pub enum SimCmd {
         #[arg(long)]
         no_video: bool,
     },
+    /// Paired difference of two evaluations on the same states (`sim eval`'s eval-*.json): per
+    /// task and averaged, B - A in score points with a 95 % interval (an ablation against the full
+    /// model: A the full model, B the ablation).
+    Compare {
+        /// eval-*.json of policy A.
+        a: PathBuf,
+        /// eval-*.json of policy B.
+        b: PathBuf,
+    },
 }
 
 /// Arguments of `wbwam sim demos`.
@@ -115,6 +124,7 @@ pub fn run(cmd: SimCmd) -> Result<()> {
             Ok(())
         }
         SimCmd::Eval { task, rollouts, policy, replan_every, out, no_video } => eval(task, rollouts.get(), &policy, replan_every.get(), &out, !no_video),
+        SimCmd::Compare { a, b } => compare(&a, &b),
     }
 }
 
@@ -141,6 +151,21 @@ fn eval(tasks: TaskSet, rollouts: usize, policy: &str, replan_every: usize, out:
     }
     print!("{}", summary_table(&summaries));
     println!("wrote {}", write_summaries(out, &summaries)?.display());
+    Ok(())
+}
+
+/// `wbwam sim compare A B`.
+fn compare(a: &Path, b: &Path) -> Result<()> {
+    let read = |p: &Path| -> Result<Vec<ScoredTask>> {
+        let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+        serde_json::from_slice(&bytes).with_context(|| format!("{}: not an eval-*.json of `wbwam sim eval`", p.display()))
+    };
+    let (sa, sb) = (read(a)?, read(b)?);
+    let name = |s: &[ScoredTask]| s.first().map_or(String::new(), |t| t.policy.clone());
+    println!("{} - {} (paired over evaluation states, score points, 95 % interval):", b.display(), a.display());
+    for d in paired_difference(&sa, &sb).with_context(|| format!("pairing {} with {}", name(&sb), name(&sa)))? {
+        println!("  {:<22} {:>+7.1} ({:+.1} .. {:+.1}), {} states", d.task, d.mean, d.ci95[0], d.ci95[1], d.pairs);
+    }
     Ok(())
 }
 

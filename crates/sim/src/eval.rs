@@ -387,6 +387,8 @@ pub struct TaskSummary {
     pub score: f64,
     /// 95 % confidence interval of the score (normal approximation over rollouts), %.
     pub ci95: [f64; 2],
+    /// Every rollout's score in evaluation-state order, % (what [`paired_difference`] pairs).
+    pub rollout_scores: Vec<f64>,
     /// Score on the seen and on the unseen variations (`None` without such rollouts), %.
     pub score_by_split: [Option<f64>; 2],
     /// Fraction of rollouts that reached each milestone.
@@ -428,6 +430,7 @@ pub fn summarize(task: TaskKind, policy: &str, results: &[RolloutResult]) -> Tas
         rollouts: results.len(),
         score: s,
         ci95: [(s - half).max(0.0), (s + half).min(100.0)],
+        rollout_scores: fractions,
         score_by_split: [split_score(crate::task::Split::Seen), split_score(crate::task::Split::Unseen)],
         milestone_rates,
         support_force_pct: [results.iter().map(|r| r.support_force_pct[0]).sum::<f64>() / n, results.iter().map(|r| r.support_force_pct[1]).fold(0.0, f64::max)],
@@ -435,6 +438,80 @@ pub fn summarize(task: TaskKind, policy: &str, results: &[RolloutResult]) -> Tas
         falls: results.iter().filter(|r| r.fell).count(),
         real_time_factor: sim / wall.max(1e-9),
     }
+}
+
+/// The paired difference of two policies' scores on the same evaluation states: the mean of
+/// `b - a` over states, with its 95 % interval (normal approximation over the pairs), %.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct PairedDifference {
+    /// Task name, or `average` over tasks.
+    pub task: String,
+    /// States paired.
+    pub pairs: usize,
+    /// Mean of `b - a`, % points.
+    pub mean: f64,
+    /// Its 95 % interval.
+    pub ci95: [f64; 2],
+}
+
+/// Errors of [`paired_difference`].
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum PairError {
+    /// One side has no per-rollout scores (an `eval-*.json` written before they were kept).
+    #[error("{task}: {policy} has no per-rollout scores (rerun its `wbwam sim eval`)")]
+    NoRolloutScores { task: String, policy: String },
+    /// A task of `b` is not in `a`.
+    #[error("{task}: evaluated for {b} but not for {a}")]
+    MissingTask { task: String, a: String, b: String },
+}
+
+/// The part of a [`TaskSummary`] that [`paired_difference`] reads, as `eval-*.json` holds it.
+#[derive(Clone, Debug, serde::Deserialize, PartialEq)]
+pub struct ScoredTask {
+    /// Task name.
+    pub task: String,
+    /// Policy name.
+    pub policy: String,
+    /// Every rollout's score in evaluation-state order, % (empty in files written before it was
+    /// kept).
+    #[serde(default)]
+    pub rollout_scores: Vec<f64>,
+}
+
+impl From<&TaskSummary> for ScoredTask {
+    fn from(s: &TaskSummary) -> ScoredTask {
+        ScoredTask { task: s.task.into(), policy: s.policy.clone(), rollout_scores: s.rollout_scores.clone() }
+    }
+}
+
+/// `b - a` per task on the states both evaluated (the first `min(n_a, n_b)`: both start at state
+/// 0), then the `average` over tasks (the mean of the task means; its variance the mean of the
+/// tasks' variances over the task count).
+pub fn paired_difference(a: &[ScoredTask], b: &[ScoredTask]) -> Result<Vec<PairedDifference>, PairError> {
+    let mut rows = Vec::new();
+    let mut var_sum = 0.0;
+    for tb in b {
+        let ta = a.iter().find(|t| t.task == tb.task).ok_or_else(|| PairError::MissingTask { task: tb.task.clone(), a: a.first().map_or(String::new(), |t| t.policy.clone()), b: tb.policy.clone() })?;
+        for t in [ta, tb] {
+            if t.rollout_scores.is_empty() {
+                return Err(PairError::NoRolloutScores { task: t.task.clone(), policy: t.policy.clone() });
+            }
+        }
+        let d: Vec<f64> = ta.rollout_scores.iter().zip(&tb.rollout_scores).map(|(x, y)| y - x).collect();
+        let n = d.len() as f64;
+        let mean = d.iter().sum::<f64>() / n;
+        let var_mean = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0) / n;
+        var_sum += var_mean;
+        let half = 1.96 * var_mean.sqrt();
+        rows.push(PairedDifference { task: tb.task.clone(), pairs: d.len(), mean, ci95: [mean - half, mean + half] });
+    }
+    if rows.len() > 1 {
+        let k = rows.len() as f64;
+        let mean = rows.iter().map(|r| r.mean).sum::<f64>() / k;
+        let half = 1.96 * (var_sum / (k * k)).sqrt();
+        rows.push(PairedDifference { task: "average".into(), pairs: rows.iter().map(|r| r.pairs).sum(), mean, ci95: [mean - half, mean + half] });
+    }
+    Ok(rows)
 }
 
 /// The agent a `--policy` spec names, with its name for reports: `expert` (the privileged scripted
@@ -620,5 +697,34 @@ mod tests {
         assert!((s.score - 50.0).abs() < 1e-9);
         assert!((s.ci95[0] - (50.0 - 11.316_065)).abs() < 1e-4, "{:?}", s.ci95);
         assert!((s.ci95[1] - (50.0 + 11.316_065)).abs() < 1e-4);
+        assert_eq!(s.rollout_scores, vec![60.0, 40.0, 60.0, 40.0]);
+    }
+
+    #[test]
+    fn paired_difference_pairs_states_and_averages_tasks() {
+        let summary = |task: TaskKind, policy: &str, points: &[f64]| {
+            let rs: Vec<RolloutResult> = points.iter().map(|&p| result(p, vec![Some(1.0), None, None])).collect();
+            let mut s = ScoredTask::from(&summarize(TaskKind::BoxTransfer, policy, &rs));
+            s.task = task.name().into();
+            s
+        };
+        // Box transfer (15 points): b gains 20, 40, 0 % points on three states: mean 20, sample
+        // sd 20, half-width 1.96 * 20 / sqrt(3) = 22.632.
+        let a = vec![summary(TaskKind::BoxTransfer, "a", &[3.0, 6.0, 9.0]), summary(TaskKind::ToyPickup, "a", &[0.0, 0.0])];
+        let b = vec![summary(TaskKind::BoxTransfer, "b", &[6.0, 12.0, 9.0]), summary(TaskKind::ToyPickup, "b", &[3.0, 3.0])];
+        let d = paired_difference(&a, &b).unwrap();
+        assert_eq!(d.len(), 3);
+        assert!((d[0].mean - 20.0).abs() < 1e-9 && (d[0].ci95[1] - 42.632).abs() < 1e-3, "{:?}", d[0]);
+        // Toy pickup: +20 on both states, no spread.
+        assert!((d[1].mean - 20.0).abs() < 1e-9 && d[1].ci95 == [20.0, 20.0]);
+        // The average: mean 20, variance (20^2 / 3 + 0) / 4, half-width 1.96 * 5.7735 = 11.316.
+        assert_eq!((d[2].task.as_str(), d[2].pairs), ("average", 5));
+        assert!((d[2].ci95[1] - 31.316).abs() < 1e-3, "{:?}", d[2]);
+        // Swapping the sides flips the sign.
+        assert!((paired_difference(&b, &a).unwrap()[0].mean + 20.0).abs() < 1e-9);
+        let mut old = a.clone();
+        old[0].rollout_scores.clear();
+        assert!(matches!(paired_difference(&old, &b), Err(PairError::NoRolloutScores { .. })));
+        assert!(matches!(paired_difference(&a[..1], &b), Err(PairError::MissingTask { .. })));
     }
 }
