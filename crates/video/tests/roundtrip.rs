@@ -125,23 +125,18 @@ fn odd_or_zero_dimensions_are_rejected_before_any_file_is_made() {
 }
 
 #[test]
-fn a_folder_that_cannot_be_made_is_an_io_error_with_the_path() {
+fn missing_directory_is_an_io_error_with_the_path() {
     let dir = tempfile::tempdir().unwrap();
-    // A missing folder is made (as every atomic result file's is) ...
-    let made = dir.path().join("new_dir").join("v.mp4");
-    assert!(Mp4Writer::create(&made, CONFIG).is_ok(), "a missing folder is created");
-    // ... but one below a regular file cannot be.
-    std::fs::write(dir.path().join("a_file"), b"x").unwrap();
-    let path = dir.path().join("a_file").join("v.mp4");
+    let path = dir.path().join("no_such_dir").join("v.mp4");
     let err = Mp4Writer::create(&path, CONFIG).err().expect("must fail");
     match &err {
         VideoError::Io { path: p, source, .. } => {
-            assert!(p.starts_with(dir.path().join("a_file")), "{p:?}");
-            assert!(matches!(source.kind(), std::io::ErrorKind::AlreadyExists | std::io::ErrorKind::NotADirectory), "{source}");
+            assert!(p.starts_with(dir.path().join("no_such_dir")), "{p:?}");
+            assert_eq!(source.kind(), std::io::ErrorKind::NotFound);
         }
         other => panic!("expected Io, got {other:?}"),
     }
-    assert!(err.to_string().contains("a_file"), "{err}");
+    assert!(err.to_string().contains("no_such_dir"), "{err}");
 }
 
 #[test]
