@@ -68,12 +68,9 @@ pub struct PendingFile {
 }
 
 impl PendingFile {
-    /// Creates the temporary sibling of `target` (which is not touched yet) and opens it, creating
-    /// `target`'s folder first where it is missing (`--out runs/codec/codec.safetensors` on a fresh
-    /// checkout, after minutes of work).
+    /// Creates the temporary sibling of `target` (which is not touched yet) and opens it.
     pub fn create(target: &Path) -> Result<(PendingFile, File), AtomicError> {
         let (dir, name) = split(target)?;
-        fs::create_dir_all(&dir).map_err(at(&dir))?;
         // Unique per process and call, so concurrent writers of one target never share a file.
         static COUNTER: AtomicU64 = AtomicU64::new(0);
         let mut tmp_name = OsString::from(".");
@@ -310,15 +307,6 @@ mod tests {
         drop((pending, f));
         assert_eq!(names(tmp.path()), ["result.bin"]);
         assert_eq!(fs::read(&p).unwrap(), b"old");
-    }
-
-    #[test]
-    fn a_file_in_a_missing_folder_creates_the_folder() {
-        let tmp = tempfile::tempdir().unwrap();
-        let p = tmp.path().join("runs/codec/codec.safetensors");
-        write(&p, b"latent basis").unwrap();
-        assert_eq!(std::fs::read(&p).unwrap(), b"latent basis");
-        assert_eq!(std::fs::read_dir(p.parent().unwrap()).unwrap().count(), 1, "no temporary left");
     }
 
     #[test]
