@@ -102,6 +102,10 @@ pub struct PosttrainArgs {
 pub fn video_cmd(cmd: VideoCmd) -> Result<()> {
     match cmd {
         VideoCmd::Fit { demos, out, image_size, seed } => {
+            // The output's folder first: a bad --out fails now, not after minutes of fitting.
+            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            }
             let config = PcaCodecConfig { image_size, ..PcaCodecConfig::default() };
             println!("fitting the video codec ({image_size} x {image_size}, 48 latent channels) on {} datasets", demos.len());
             let (codec, report) = wbwam_video::fit_from_demos(&demos, &config, seed).context("fitting the video codec")?;
