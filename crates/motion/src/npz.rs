@@ -20,14 +20,19 @@
 //!
 //! Members are stored uncompressed, as `np.savez` does: float poses barely deflate and stored
 //! members are read without a decompression pass.
+//!
+//! Nothing a file says about itself sizes an allocation: a member is inflated with the cap of
+//! [`crate::gzip`] ([`INFLATE_HEADROOM`] plus the archive's size, so a deflate bomb is an error), and
+//! an array's shape must fit in the bytes its member holds before any value is read.
 
 use std::fs::File;
-use std::io::{self, BufReader, BufWriter, Seek, Write};
+use std::io::{self, BufReader, BufWriter, Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
 use npyz::npz::{NpzArchive, NpzWriter};
 use npyz::{DType, Deserialize, NpyFile, Serialize, TypeChar, WriterBuilder};
 
+use crate::gzip::INFLATE_HEADROOM;
 use crate::motion::CanonicalMotion;
 use crate::skeleton::{self, NUM_SKELETON_JOINTS, POSE_DIM};
 
@@ -42,6 +47,19 @@ pub enum NpzError {
         /// The underlying error.
         #[source]
         source: io::Error,
+    },
+    /// A member inflates past the cap (see the module doc): a decompression bomb, or an archive
+    /// too large to read whole.
+    #[error("{}: array `{array}` inflates past {cap} bytes from an archive of {archive_bytes} (the cap is 48 MiB plus the archive's size, against decompression bombs)", .path.display())]
+    TooLarge {
+        /// The npz file.
+        path: PathBuf,
+        /// The array.
+        array: String,
+        /// The cap, bytes.
+        cap: u64,
+        /// The archive's size on disk, bytes.
+        archive_bytes: u64,
     },
     /// The file exists but is not a readable zip archive.
     #[error("{}: not an npz (zip) archive: {reason}", .path.display())]
@@ -110,6 +128,8 @@ pub struct NpzArray {
 pub struct NpzReader {
     path: PathBuf,
     archive: NpzArchive<BufReader<File>>,
+    /// The archive's size on disk, bytes: the base of the inflation cap.
+    archive_bytes: u64,
 }
 
 impl NpzReader {
@@ -117,10 +137,11 @@ impl NpzReader {
     pub fn open(path: impl AsRef<Path>) -> Result<NpzReader, NpzError> {
         let path = path.as_ref().to_path_buf();
         let file = File::open(&path).map_err(|source| NpzError::Io { path: path.clone(), source })?;
+        let archive_bytes = file.metadata().map_err(|source| NpzError::Io { path: path.clone(), source })?.len();
         // The file opened, so a failure here is the zip structure (npyz maps every zip error to io).
         let archive = NpzArchive::new(BufReader::new(file))
             .map_err(|e| NpzError::NotAZip { path: path.clone(), reason: e.to_string() })?;
-        Ok(NpzReader { path, archive })
+        Ok(NpzReader { path, archive, archive_bytes })
     }
 
     /// The file this reader was opened on.
@@ -143,14 +164,16 @@ impl NpzReader {
     fn read_array<T: Clone>(
         &mut self,
         name: &str,
-        read: impl FnOnce(At<'_>, NpyFile<npyz::zip::read::ZipFile<'_>>, &DType) -> Result<Vec<T>, NpzError>,
+        read: impl FnOnce(At<'_>, NpyFile<&[u8]>, &DType) -> Result<Vec<T>, NpzError>,
     ) -> Result<(Vec<T>, Vec<usize>), NpzError> {
         if !self.contains(name) {
             return Err(NpzError::Missing { path: self.path.clone(), array: name.to_owned(), found: self.names() });
         }
         let at = At { path: &self.path, array: name };
-        let npy = member(&mut self.archive, at)?;
+        let bytes = member_bytes(&mut self.archive, at, self.archive_bytes)?;
+        let npy = NpyFile::new(bytes.as_slice()).map_err(|e| at.malformed(e.to_string()))?;
         let shape = at.shape_of(npy.shape())?;
+        at.check_fits(&shape, &npy.dtype(), bytes.len())?;
         let (order, strides) = (npy.order(), npy.strides().to_vec());
         let dtype = npy.dtype();
         let stored = read(at, npy, &dtype)?;
@@ -222,16 +245,23 @@ impl NpzReader {
     }
 }
 
-/// The member `name.npy` of `archive` (known to exist) with its header parsed.
-fn member<'z>(
-    archive: &'z mut NpzArchive<BufReader<File>>,
-    at: At<'_>,
-) -> Result<NpyFile<npyz::zip::read::ZipFile<'z>>, NpzError> {
-    match archive.by_name(at.array) {
-        Ok(Some(npy)) => Ok(npy),
-        Ok(None) => Err(at.malformed("member listed but not found".to_owned())),
-        Err(e) => Err(at.malformed(e.to_string())),
+/// The bytes of member `name.npy` of `archive` (known to exist), inflated with the cap
+/// `INFLATE_HEADROOM + archive_bytes`.
+///
+/// The member's own size field is only a first guess for the buffer (it is what the file says about
+/// itself): the read stops one byte past the cap whatever it claims.
+fn member_bytes(archive: &mut NpzArchive<BufReader<File>>, at: At<'_>, archive_bytes: u64) -> Result<Vec<u8>, NpzError> {
+    let cap = INFLATE_HEADROOM + archive_bytes;
+    let mut file = archive
+        .zip_archive()
+        .by_name(&npyz::npz::file_name_from_array_name(at.array))
+        .map_err(|e| at.malformed(e.to_string()))?;
+    let mut bytes = Vec::with_capacity(file.size().min(cap) as usize);
+    file.by_ref().take(cap + 1).read_to_end(&mut bytes).map_err(|e| at.malformed(e.to_string()))?;
+    if bytes.len() as u64 > cap {
+        return Err(NpzError::TooLarge { path: at.path.to_path_buf(), array: at.array.to_owned(), cap, archive_bytes });
     }
+    Ok(bytes)
 }
 
 /// Where in which file an error happened: builds the [`NpzError`] variants.
@@ -243,8 +273,27 @@ struct At<'a> {
 
 impl At<'_> {
     /// All elements of a member in storage order.
-    fn values<T: Deserialize>(self, npy: NpyFile<npyz::zip::read::ZipFile<'_>>) -> Result<Vec<T>, NpzError> {
+    fn values<T: Deserialize>(self, npy: NpyFile<&[u8]>) -> Result<Vec<T>, NpzError> {
         npy.into_vec::<T>().map_err(|e| self.malformed(e.to_string()))
+    }
+
+    /// The shape's element count times the dtype's item size must fit in the member's `present`
+    /// bytes (header included, so a lie by less than the header is caught by the short read).
+    fn check_fits(self, shape: &[usize], dtype: &DType, present: usize) -> Result<(), NpzError> {
+        let count = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
+        let item = match dtype {
+            DType::Plain(ts) => ts.num_bytes().unwrap_or(1),
+            // Records and sub-arrays are refused later by dtype; one byte each is a safe lower bound.
+            _ => 1,
+        };
+        match count.and_then(|n| n.checked_mul(item)) {
+            Some(needed) if needed <= present => Ok(()),
+            needed => Err(self.malformed(format!(
+                "shape {shape:?} of {} needs {} bytes, the member holds {present}",
+                dtype.descr(),
+                needed.map_or("more than 2^64".to_owned(), |n| n.to_string())
+            ))),
+        }
     }
 
     fn shape_of(self, shape: &[u64]) -> Result<Vec<usize>, NpzError> {
@@ -567,6 +616,78 @@ mod tests {
         let a = NpzReader::open(&path).unwrap().read_f64("a").unwrap();
         assert_eq!(a.shape, [2, 3]);
         assert_eq!(a.data, [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
+    }
+
+    /// An `.npy` member of header dict `dict` (e.g. `{'descr': '<f4', 'fortran_order': False, 'shape': (2, 3), }`)
+    /// and raw `data`, as numpy lays it out (version 1.0, header padded to 64 bytes).
+    fn raw_npy(dict: &str, data: &[u8]) -> Vec<u8> {
+        let mut header = dict.to_owned();
+        while (10 + header.len() + 1) % 64 != 0 {
+            header.push(' ');
+        }
+        header.push('\n');
+        let mut out = b"\x93NUMPY\x01\x00".to_vec();
+        out.extend((header.len() as u16).to_le_bytes());
+        out.extend(header.as_bytes());
+        out.extend(data);
+        out
+    }
+
+    /// An npz at `path` holding `members` (name without `.npy`, bytes), deflated or stored.
+    fn raw_npz(path: &Path, members: &[(&str, Vec<u8>)], deflate: bool) {
+        let mut zip = zip::ZipWriter::new(File::create(path).unwrap());
+        let method = if deflate { zip::CompressionMethod::Deflated } else { zip::CompressionMethod::Stored };
+        let options = zip::write::SimpleFileOptions::default().compression_method(method).large_file(true);
+        for (name, bytes) in members {
+            zip.start_file(format!("{name}.npy"), options).unwrap();
+            zip.write_all(bytes).unwrap();
+        }
+        zip.finish().unwrap();
+    }
+
+    /// Issue 20: a shape the member's bytes cannot hold is an error before any allocation, naming the
+    /// array, the shape, the bytes it needs and the bytes present; an overflowing shape too.
+    #[test]
+    fn a_shape_the_member_cannot_hold_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let data: Vec<u8> = (0..2 * 63).flat_map(|i| (i as f32).to_le_bytes()).collect();
+        let good = dir.path().join("good.npz");
+        raw_npz(&good, &[("poses", raw_npy("{'descr': '<f4', 'fortran_order': False, 'shape': (2, 63), }", &data))], false);
+        assert_eq!(NpzReader::open(&good).unwrap().read_f64("poses").unwrap().data.len(), 126);
+
+        let lie = dir.path().join("lie.npz");
+        raw_npz(&lie, &[("poses", raw_npy("{'descr': '<f4', 'fortran_order': False, 'shape': (1000000000, 63), }", &data))], false);
+        let err = NpzReader::open(&lie).unwrap().read_f64("poses").unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(&err, NpzError::Malformed { array, .. } if array == "poses"), "{msg}");
+        assert!(msg.contains("lie.npz") && msg.contains("1000000000, 63") && msg.contains("252000000000 bytes"), "{msg}");
+
+        let overflow = dir.path().join("overflow.npz");
+        let dict = "{'descr': '<f8', 'fortran_order': False, 'shape': (4294967296, 4294967296), }";
+        raw_npz(&overflow, &[("poses", raw_npy(dict, &data))], true);
+        let msg = NpzReader::open(&overflow).unwrap().read_f64("poses").unwrap_err().to_string();
+        assert!(msg.contains("more than 2^64"), "{msg}");
+    }
+
+    /// Issue 20: a deflated member that inflates past 48 MiB plus the archive's size is refused at
+    /// the cap (64 MiB of zeros deflate to about 64 KiB); one below the cap reads.
+    #[test]
+    fn a_deflate_bomb_is_refused_at_the_cap() {
+        let dir = tempfile::tempdir().unwrap();
+        let n = (64 << 20) / 8;
+        let dict = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({n},), }}");
+        let bomb = dir.path().join("bomb.npz");
+        raw_npz(&bomb, &[("dof_pos", raw_npy(&dict, &vec![0u8; 64 << 20]))], true);
+        assert!(fs::metadata(&bomb).unwrap().len() < 1 << 20);
+        let err = NpzReader::open(&bomb).unwrap().read_f64("dof_pos").unwrap_err();
+        assert!(matches!(&err, NpzError::TooLarge { array, .. } if array == "dof_pos"), "{err}");
+        assert!(err.to_string().contains("bomb.npz") && err.to_string().contains("decompression bombs"), "{err}");
+
+        let n = (8 << 20) / 8;
+        let dict = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({n},), }}");
+        let fine = dir.path().join("fine.npz");
+        raw_npz(&fine, &[("dof_pos", raw_npy(&dict, &vec![0u8; 8 << 20]))], true);
+        assert_eq!(NpzReader::open(&fine).unwrap().read_f64("dof_pos").unwrap().data.len(), n);
     }
 
     #[test]

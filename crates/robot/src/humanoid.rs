@@ -35,6 +35,13 @@ pub const ROOT_COLUMNS: usize = 7;
 /// The Unitree files are unit to 1e-6; a norm off by more than this is a wrong column or corruption.
 pub const QUAT_NORM_TOLERANCE: f64 = 1e-3;
 
+/// The largest joint value any reader accepts (rad for hinges): no humanoid joint turns more than a
+/// turn or two, so a value beyond +-100 is a wrong column, a unit mix-up or corruption.
+pub const MAX_JOINT_VALUE: f64 = 100.0;
+
+/// The largest root coordinate any reader accepts, m.
+pub const MAX_ROOT_POSITION: f64 = 1e6;
+
 /// Errors of the joint-state readers, writers and joint selection; every variant names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum HumanoidError {
@@ -160,7 +167,9 @@ impl JointStateMotion {
     }
 
     /// Checks that the arrays agree: positive finite fps, `dof_pos` a whole number of rows, root
-    /// arrays both present or both absent with one entry per frame, joint names unique.
+    /// arrays both present or both absent with one entry per frame, joint names unique; and that
+    /// every joint value is within +-[`MAX_JOINT_VALUE`] and every root coordinate within
+    /// +-[`MAX_ROOT_POSITION`] (the error names the frame, the joint or axis and the value).
     pub fn validate(&self) -> Result<(), HumanoidError> {
         let invalid = |reason: String| Err(HumanoidError::Invalid { path: self.source.clone(), reason });
         if !(self.fps.is_finite() && self.fps > 0.0) {
@@ -172,6 +181,17 @@ impl JointStateMotion {
         }
         if d > 0 && !self.dof_pos.len().is_multiple_of(d) {
             return invalid(format!("{} joint values are not a whole number of rows of {d}", self.dof_pos.len()));
+        }
+        // `!(|v| <= max)` also refuses NaN, so a reader that forgot its finiteness check is covered.
+        if let Some(i) = self.dof_pos.iter().position(|v| !(v.abs() <= MAX_JOINT_VALUE)) {
+            let (frame, joint) = (i / d, &self.joint_names[i % d]);
+            let value = self.dof_pos[i];
+            return invalid(format!("frame {frame}, joint `{joint}`: value {value} is beyond +-{MAX_JOINT_VALUE} rad"));
+        }
+        if let Some((frame, axis, value)) = self.root_pos.iter().flatten().enumerate().find_map(|(frame, p)| {
+            (0..3).find(|&k| !(p[k].abs() <= MAX_ROOT_POSITION)).map(|k| (frame, ["x", "y", "z"][k], p[k]))
+        }) {
+            return invalid(format!("frame {frame}, root position {axis}: {value} is beyond +-{MAX_ROOT_POSITION} m"));
         }
         let t = self.frames();
         match (&self.root_pos, &self.root_quat) {

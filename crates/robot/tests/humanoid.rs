@@ -451,6 +451,41 @@ fn malformed_unitree_csv_errors_name_file_line_and_column() {
 }
 
 /// An npz written member by member: `f64` arrays, then `joint_names` when given.
+/// Issue 20: a joint value beyond +-100 rad or a root coordinate beyond 1e6 m is refused where it
+/// enters (CSV, npz and in memory alike, as every reader ends in `validate`), naming the file, the
+/// frame, the joint or axis and the value; +-100 itself is accepted.
+#[test]
+fn absurd_joint_values_and_root_positions_are_errors_naming_frame_joint_and_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut m = random_motion(6, 3, true, 7);
+    m.dof_pos[4 * 3 + 1] = 100.0;
+    m.dof_pos[2] = -100.0;
+    m.validate().unwrap();
+    let csv = dir.path().join("m.csv");
+    write_unitree_csv(&csv, &m).unwrap();
+    read_unitree_csv(&csv, &m.joint_names, m.fps).unwrap();
+
+    m.dof_pos[4 * 3 + 1] = 250.0;
+    let msg = m.validate().unwrap_err().to_string();
+    assert!(msg.contains("frame 4") && msg.contains("j1_joint") && msg.contains("250"), "{msg}");
+    // The writer does not check, so the file holds the value: the reader must refuse it.
+    let text = fs::read_to_string(&csv).unwrap().replacen(",100,", ",250,", 1);
+    assert!(text.contains(",250,"), "the fixture holds the value as written");
+    fs::write(&csv, text).unwrap();
+    let msg = read_unitree_csv(&csv, &m.joint_names, m.fps).unwrap_err().to_string();
+    assert!(msg.contains("m.csv") && msg.contains("frame 4") && msg.contains("j1_joint") && msg.contains("250"), "{msg}");
+
+    let npz = dir.path().join("m.npz");
+    write_raw_npz(&npz, &[("fps", &[], vec![30.0]), ("dof_pos", &[2, 2], vec![0.0, 0.0, 0.0, -1e5])], Some(&["a_joint", "b_joint"]));
+    let msg = read_joint_npz(&npz).unwrap_err().to_string();
+    assert!(msg.contains("m.npz") && msg.contains("frame 1") && msg.contains("b_joint") && msg.contains("-100000"), "{msg}");
+
+    let mut m = random_motion(3, 2, true, 8);
+    m.root_pos.as_mut().unwrap()[2][1] = 2e6;
+    let msg = m.validate().unwrap_err().to_string();
+    assert!(msg.contains("frame 2") && msg.contains("root position y") && msg.contains("2000000"), "{msg}");
+}
+
 fn write_raw_npz(path: &Path, arrays: &[(&str, &[u64], Vec<f64>)], joint_names: Option<&[&str]>) {
     let mut npz = NpzWriter::create(path).unwrap();
     for (name, shape, data) in arrays {
