@@ -27,6 +27,18 @@ pub enum LerobotReadError {
         #[source]
         source: ParquetError,
     },
+    /// The parquet footer claims what the file cannot hold (checked before any page is read).
+    #[error("{}: parquet footer: {field} is {value}, but {holds}", .path.display())]
+    Footer {
+        /// The parquet file.
+        path: PathBuf,
+        /// The footer field, with its row group and column (`row group 0, column 2: data_page_offset`).
+        field: String,
+        /// The value the footer gives.
+        value: i64,
+        /// What the file holds instead.
+        holds: String,
+    },
     /// The parquet reader failed on one row.
     #[error("{}: row {row}: {source}", .path.display())]
     ParquetRow {

@@ -52,10 +52,78 @@ fn parquet_err(path: &Path) -> impl FnOnce(ParquetError) -> LerobotReadError + '
     move |source| LerobotReadError::Parquet { path: path.to_path_buf(), source }
 }
 
-/// Opens the parquet file `path` (its footer read and checked).
+/// Bytes a column chunk may inflate to beyond the file's size: the rule of `wbwam_motion::gzip`
+/// (48 MiB plus the compressed size), so a snappy bomb is an error and not an out-of-memory kill.
+const INFLATE_HEADROOM: u64 = 48 << 20;
+
+/// Opens the parquet file `path`, its footer read and checked against the file ([`check_footer`]).
 fn open_parquet(path: &Path) -> Result<SerializedFileReader<File>, LerobotReadError> {
     let file = File::open(path).map_err(|source| LerobotReadError::Io { path: path.to_path_buf(), source })?;
-    SerializedFileReader::new(file).map_err(parquet_err(path))
+    let file_len = file.metadata().map_err(|source| LerobotReadError::Io { path: path.to_path_buf(), source })?.len();
+    let reader = SerializedFileReader::new(file).map_err(parquet_err(path))?;
+    check_footer(path, &reader, file_len)?;
+    Ok(reader)
+}
+
+/// Checks what the footer says against the file before a page is read: every column chunk lies
+/// inside the file, inflates to at most [`INFLATE_HEADROOM`] plus the file's size, and the row
+/// groups' rows sum to the file's `num_rows`. The parquet crate trusts these fields (a negative
+/// offset panics in its `byte_range`, a page is allocated at its claimed size); the pages' own
+/// headers are checked by the crate against the bytes it decodes.
+fn check_footer(path: &Path, reader: &SerializedFileReader<File>, file_len: u64) -> Result<(), LerobotReadError> {
+    let lie = |field: String, value: i64, holds: String| LerobotReadError::Footer { path: path.to_path_buf(), field, value, holds };
+    let cap = INFLATE_HEADROOM + file_len;
+    let metadata = reader.metadata();
+    let mut rows = 0i64;
+    for (g, group) in metadata.row_groups().iter().enumerate() {
+        if group.num_rows() < 0 {
+            return Err(lie(format!("row group {g}: num_rows"), group.num_rows(), "a count is not negative".into()));
+        }
+        rows = rows.saturating_add(group.num_rows());
+        for (c, column) in group.columns().iter().enumerate() {
+            let field = |name: &str| format!("row group {g}, column {c}: {name}");
+            let start = column.dictionary_page_offset().unwrap_or(column.data_page_offset());
+            let within = |v: i64| u64::try_from(v).is_ok_and(|v| v <= file_len);
+            for (name, value) in [("data_page_offset", column.data_page_offset()), ("compressed_size", column.compressed_size())]
+                .into_iter()
+                .chain(column.dictionary_page_offset().map(|v| ("dictionary_page_offset", v)))
+            {
+                if !within(value) {
+                    return Err(lie(field(name), value, format!("the file holds {file_len} bytes")));
+                }
+            }
+            if !within(start.saturating_add(column.compressed_size())) {
+                let holds = format!("the chunk from byte {start} ends past the file's {file_len} bytes");
+                return Err(lie(field("compressed_size"), column.compressed_size(), holds));
+            }
+            if !u64::try_from(column.uncompressed_size()).is_ok_and(|v| v <= cap) {
+                let holds = format!("a chunk of a {file_len}-byte file may inflate to {cap} bytes (48 MiB plus the file's size)");
+                return Err(lie(field("total_uncompressed_size"), column.uncompressed_size(), holds));
+            }
+        }
+    }
+    let num_rows = metadata.file_metadata().num_rows();
+    if rows != num_rows {
+        return Err(lie("num_rows".into(), num_rows, format!("its row groups hold {rows} rows")));
+    }
+    Ok(())
+}
+
+/// The rows decoded must be the rows the footer claims (a row group whose pages end early is a lie
+/// of its `num_rows`).
+fn check_rows_read(path: &Path, claimed: i64, read: usize) -> Result<(), LerobotReadError> {
+    if i64::try_from(read).ok() != Some(claimed) {
+        let holds = format!("its pages hold {read} rows");
+        return Err(LerobotReadError::Footer { path: path.to_path_buf(), field: "num_rows".into(), value: claimed, holds });
+    }
+    Ok(())
+}
+
+/// Rows a file can plausibly hold, for reserving its values: `num_rows` is checked against the row
+/// groups, but both are the footer's word, so the reservation is also bounded by the file's bytes
+/// (the vector grows past it if the file really holds more).
+fn reserve_rows(claimed: i64, values_per_row: usize, file_len: usize) -> usize {
+    usize::try_from(claimed).unwrap_or(0).saturating_mul(values_per_row).min(file_len)
 }
 
 /// The `observation.state` lists of every row of `path`, concatenated (rows x `width`), as f64.
@@ -74,11 +142,13 @@ fn read_state_column(path: &Path, width: usize) -> Result<Vec<f64>, LerobotReadE
     columns.extend(field("frame_index"));
     let projection =
         Type::group_type_builder(schema.name()).with_fields(columns).build().map_err(parquet_err(path))?;
-    let rows = usize::try_from(metadata.num_rows()).unwrap_or(0);
-    let mut values = Vec::with_capacity(rows * width);
+    let file_len = path.metadata().map_or(0, |m| m.len() as usize);
+    let mut values = Vec::with_capacity(reserve_rows(metadata.num_rows(), width, file_len));
     let iter = reader.get_row_iter(Some(projection)).map_err(parquet_err(path))?;
+    let mut read = 0;
     for (t, row) in iter.enumerate() {
         let row = row.map_err(|source| LerobotReadError::ParquetRow { path: path.to_path_buf(), row: t, source })?;
+        read += 1;
         for (name, value) in row.get_column_iter() {
             match (name.as_str(), value) {
                 (STATE_COLUMN, Field::ListInternal(list)) => {
@@ -106,6 +176,7 @@ fn read_state_column(path: &Path, width: usize) -> Result<Vec<f64>, LerobotReadE
             }
         }
     }
+    check_rows_read(path, metadata.num_rows(), read)?;
     Ok(values)
 }
 
@@ -184,8 +255,10 @@ pub fn read_lerobot_columns(path: impl AsRef<Path>) -> Result<LeRobotColumns, Le
     let projection =
         Type::group_type_builder(schema.name()).with_fields(decoded).build().map_err(parquet_err(path))?;
     let iter = reader.get_row_iter(Some(projection)).map_err(parquet_err(path))?;
+    let mut read = 0;
     for (t, row) in iter.enumerate() {
         let row = row.map_err(|source| LerobotReadError::ParquetRow { path: path.to_path_buf(), row: t, source })?;
+        read += 1;
         for (name, value) in row.get_column_iter() {
             let bad = |what: &dyn std::fmt::Display| err(format!("row {t}, column `{name}`: {what}"));
             match (kinds.get(name), value) {
@@ -209,5 +282,6 @@ pub fn read_lerobot_columns(path: impl AsRef<Path>) -> Result<LeRobotColumns, Le
             }
         }
     }
+    check_rows_read(path, metadata.num_rows(), read)?;
     Ok(out)
 }

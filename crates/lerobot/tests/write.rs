@@ -15,7 +15,8 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 use wbwam_lerobot::{
     image_stats_sample_indices, list_lerobot_episodes, read_lerobot_columns, read_lerobot_info, read_lerobot_state,
-    DatasetSpec, DatasetWriter, EpisodeRecord, FeatureKind, FeatureSpec, ImageStats, LerobotWriteError, VideoFile,
+    DatasetSpec, DatasetWriter, EpisodeRecord, FeatureKind, FeatureSpec, ImageStats, LerobotReadError, LerobotWriteError,
+    VideoFile,
 };
 
 const STATE: &str = "observation.state";
@@ -305,6 +306,53 @@ fn round_trip_three_episodes_reads_back_bit_equal() {
 
 /// openpi quantiles on values chosen by hand: 51 frames over two episodes, state 0..=50 (shuffled),
 /// action = state^2. q01 sits at position 0.5 and q99 at 49.5 of the sorted values.
+/// The compact-thrift zigzag varint of `v`, as the parquet footer stores an i64.
+fn zigzag_varint(v: i64) -> Vec<u8> {
+    let mut z = ((v << 1) ^ (v >> 63)) as u64;
+    let mut out = Vec::new();
+    loop {
+        let byte = (z & 0x7f) as u8;
+        z >>= 7;
+        if z == 0 {
+            out.push(byte);
+            return out;
+        }
+        out.push(byte | 0x80);
+    }
+}
+
+/// Issue 20: the footer's `num_rows` is a claim, checked against its row groups before anything is
+/// read (and not used to size an allocation): a file whose footer says more rows than its row groups
+/// hold is an error naming the field, the value and what the file holds, for both readers.
+#[test]
+fn a_footer_that_lies_about_its_rows_is_an_error_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let (root, given) = write_g1_dataset(dir.path());
+    let path = read_lerobot_info(&root).unwrap().episode_path(0).unwrap();
+    let frames = given[0].frames as i64;
+    let mut bytes = fs::read(&path).unwrap();
+    // FileMetaData's field 3 (`num_rows`, i64) follows field 2 (the schema): header byte 0x16, then
+    // the value. It comes before the row groups, whose own `num_rows` has the same encoding.
+    let footer_len = u32::from_le_bytes(bytes[bytes.len() - 8..bytes.len() - 4].try_into().unwrap()) as usize;
+    let footer_start = bytes.len() - 8 - footer_len;
+    let mut field = vec![0x16];
+    field.extend(zigzag_varint(frames));
+    let lie = if zigzag_varint(frames + 1).len() == field.len() - 1 { frames + 1 } else { frames - 1 };
+    let at = footer_start
+        + bytes[footer_start..].windows(field.len()).position(|w| w == field.as_slice()).expect("num_rows in the footer");
+    bytes[at + 1..at + field.len()].copy_from_slice(&zigzag_varint(lie));
+    fs::write(&path, &bytes).unwrap();
+
+    let err = read_lerobot_columns(&path).unwrap_err();
+    let msg = err.to_string();
+    assert!(matches!(&err, LerobotReadError::Footer { field, value, .. } if field == "num_rows" && *value == lie), "{msg}");
+    assert!(msg.contains("episode_000000.parquet") && msg.contains(&format!("row groups hold {frames} rows")), "{msg}");
+    let msg = read_lerobot_state(&root, 0).unwrap_err().to_string();
+    assert!(msg.contains("num_rows") && msg.contains(&lie.to_string()), "{msg}");
+    // The other episodes are untouched and still read.
+    read_lerobot_columns(read_lerobot_info(&root).unwrap().episode_path(1).unwrap()).unwrap();
+}
+
 #[test]
 fn norm_stats_quantiles_on_a_hand_made_example() {
     let dir = tempfile::tempdir().unwrap();

@@ -35,6 +35,10 @@ pub struct ConnectOptions {
     pub api_key: Option<String>,
     /// The key names the server expects.
     pub keys: WireKeys,
+    /// The largest message (and frame) accepted from the server, bytes; a larger one is an error
+    /// before its payload is allocated. openpi_client sets no limit; a reply is an action chunk of a
+    /// few KB, so the server's default of 64 MiB leaves room for any metadata.
+    pub max_message_bytes: usize,
 }
 
 impl Default for ConnectOptions {
@@ -45,6 +49,7 @@ impl Default for ConnectOptions {
             reply_timeout: Some(Duration::from_secs(300)),
             api_key: None,
             keys: WireKeys::default(),
+            max_message_bytes: 64 << 20,
         }
     }
 }
@@ -58,6 +63,7 @@ impl std::fmt::Debug for ConnectOptions {
             .field("reply_timeout", &self.reply_timeout)
             .field("api_key", &self.api_key.as_ref().map(|_| "<redacted>"))
             .field("keys", &self.keys)
+            .field("max_message_bytes", &self.max_message_bytes)
             .finish()
     }
 }
@@ -168,9 +174,11 @@ fn open(url: &str, options: &ConnectOptions) -> Result<(WebSocket<TcpStream>, Po
         last_error: format!("connected, but {what} did not come in time"),
     };
     set_timeouts(&stream, url, Some(time_left(deadline)))?;
-    // No message size limits, as openpi's client and server (`max_size=None`); tungstenite does not
-    // offer permessage-deflate, matching their `compression=None`.
-    let config = WebSocketConfig::default().max_message_size(None).max_frame_size(None);
+    // A message size limit where openpi has none (`max_size=None`): a server cannot make this process
+    // allocate without bound. tungstenite does not offer permessage-deflate, matching their
+    // `compression=None`.
+    let limit = Some(options.max_message_bytes);
+    let config = WebSocketConfig::default().max_message_size(limit).max_frame_size(limit);
     let (mut socket, _response) =
         tungstenite::client::client_with_config(request, stream, Some(config)).map_err(|e| match e {
             HandshakeError::Interrupted(_) => timed_out("the websocket handshake"),
@@ -311,6 +319,10 @@ fn transport_error(url: &str, error: tungstenite::Error, timeout: Option<Duratio
         tungstenite::Error::ConnectionClosed | tungstenite::Error::AlreadyClosed => {
             PolicyError::Closed { url: url.into(), reason: "the connection is closed".into() }
         }
+        tungstenite::Error::Capacity(e) => PolicyError::Protocol {
+            url: url.into(),
+            detail: format!("the server's message is too large: {e} (raise `max_message_bytes` if it is genuine)"),
+        },
         e => PolicyError::Transport { url: url.into(), source: Box::new(e) },
     }
 }
@@ -363,6 +375,26 @@ mod tests {
         assert!(matches!(&err, PolicyError::ConnectTimeout { url: u, .. } if *u == url), "{err}");
         assert!(err.to_string().contains(&url), "{err}");
         assert!(waited >= Duration::from_millis(550) && waited < Duration::from_secs(5), "waited {waited:?}");
+    }
+
+    /// Issue 20: a server's oversized message is an error naming the limit, not an allocation of its
+    /// claimed size; the client stays usable as a value (the error is returned, nothing panics).
+    #[test]
+    fn an_oversized_server_message_is_an_error_naming_the_limit() {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+        let url = format!("ws://{}", listener.local_addr().expect("addr"));
+        let server = thread::spawn(move || {
+            let (conn, _) = listener.accept().expect("accept");
+            let mut socket = tungstenite::accept(conn).expect("handshake");
+            // 2 MiB of "metadata": past the client's 1 MiB limit.
+            let _ = socket.send(Message::Binary(vec![0u8; 2 << 20].into()));
+            let _ = socket.flush();
+        });
+        let options = ConnectOptions { max_message_bytes: 1 << 20, ..ConnectOptions::default() };
+        let err = WebsocketPolicy::connect(&url, options).err().expect("refused");
+        assert!(matches!(&err, PolicyError::Protocol { url: u, .. } if *u == url), "{err}");
+        assert!(err.to_string().contains("too large") && err.to_string().contains("max_message_bytes"), "{err}");
+        server.join().expect("server thread");
     }
 
     #[test]
