@@ -165,6 +165,16 @@ impl Stage1Config {
         if !(0.0..1.0).contains(&c.train.warmup) {
             return Err(err(format!("train.warmup = {} must be in [0, 1)", c.train.warmup)));
         }
+        let t = &c.train;
+        if !(t.min_lr_ratio.is_finite() && (0.0..=1.0).contains(&t.min_lr_ratio)) {
+            return Err(err(format!("train.min_lr_ratio = {} must be in [0, 1]", t.min_lr_ratio)));
+        }
+        if !(t.time_shift.is_finite() && t.time_shift > 0.0) {
+            return Err(err(format!("train.time_shift = {} must be finite and > 0", t.time_shift)));
+        }
+        if let Some(message) = wbwam_train::optimizer::settings_error(&[("train.lr", t.lr)], t.betas, t.weight_decay, t.clip) {
+            return Err(err(message));
+        }
         Ok(c)
     }
 
@@ -240,6 +250,25 @@ mod tests {
         ] {
             let e = Stage1Config::parse(bad, Path::new("bad.toml")).unwrap_err().to_string();
             assert!(e.starts_with("bad.toml"), "{e}");
+        }
+    }
+
+    /// Issue 20: settings that can only train to NaN are refused when the config is read, naming the field.
+    #[test]
+    fn absurd_optimizer_settings_name_the_field() {
+        for (line, field) in [
+            ("lr = nan", "train.lr"),
+            ("lr = 1e30", "train.lr"),
+            ("lr = 0.0", "train.lr"),
+            ("betas = [-0.1, 0.95]", "train.betas"),
+            ("weight_decay = -1.0", "train.weight_decay"),
+            ("clip = inf", "train.clip"),
+            ("min_lr_ratio = 2.0", "train.min_lr_ratio"),
+            ("time_shift = nan", "train.time_shift"),
+        ] {
+            let text = format!("[model]\npreset = \"tiny\"\n[data]\ncorpus = \"c\"\n[train]\nsteps = 10\n{line}\n");
+            let e = Stage1Config::parse(&text, Path::new("bad.toml")).unwrap_err().to_string();
+            assert!(e.starts_with("bad.toml") && e.contains(field), "{line}: {e}");
         }
     }
 }

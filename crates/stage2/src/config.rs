@@ -227,11 +227,16 @@ impl Stage2Config {
             (!(c.data.heldout > 0.0 && c.data.heldout < 1.0), "data.heldout must be in (0, 1)"),
             (![1, 2, 4].contains(&c.data.stride), "data.stride must be 1, 2 or 4 (it must divide a latent's 4 frames)"),
             (c.train.batch == 0 || c.train.steps == 0, "train.batch and train.steps must be at least 1"),
-            (c.train.shifts.iter().any(|&s| s.is_nan() || s <= 0.0), "train.shifts must be positive"),
+            (c.train.shifts.iter().any(|&s| !(s.is_finite() && s > 0.0)), "train.shifts must be finite and positive"),
             (!(0.0..1.0).contains(&c.train.warmup), "train.warmup must be in [0, 1)"),
         ];
         if let Some((_, message)) = checks.iter().find(|(bad, _)| *bad) {
             return Err(bad(message.to_string()));
+        }
+        let t = &c.train;
+        let lrs = [("train.lr", t.lr), ("train.lr_motion", t.lr_motion)];
+        if let Some(message) = wbwam_train::optimizer::settings_error(&lrs, t.betas, t.weight_decay, t.clip) {
+            return Err(bad(message));
         }
         Ok(c)
     }
@@ -275,5 +280,17 @@ mod tests {
         assert!(e.contains("x.toml") && e.contains("data.fraction"), "{e}");
         let e = Stage2Config::parse(&MINIMAL.replace("stage1 = \"s\"", "stage1 = \"s\"\nvariant = \"half\""), Path::new("x.toml")).unwrap_err().to_string();
         assert!(e.contains("variant") && e.contains("half"), "{e}");
+        // Issue 20: optimizer settings that can only train to NaN are refused when the config is read.
+        for (field, line, shown) in [
+            ("train.lr", "lr = nan", "NaN"),
+            ("train.lr_motion", "lr_motion = -1e-4", "-0.0001"),
+            ("train.betas", "betas = [0.9, 1.5]", "1.5"),
+            ("train.weight_decay", "weight_decay = inf", "inf"),
+            ("train.shifts", "shifts = [5.0, inf, 5.0]", "finite"),
+        ] {
+            let text = MINIMAL.replace("[train]", &format!("[train]\n{line}"));
+            let e = Stage2Config::parse(&text, Path::new("x.toml")).unwrap_err().to_string();
+            assert!(e.contains("x.toml") && e.contains(field) && e.contains(shown), "{line}: {e}");
+        }
     }
 }

@@ -21,6 +21,27 @@ pub struct OptimizerError {
     pub message: String,
 }
 
+/// Why AdamW settings read from a config are out of range, naming the field and its value, or `None`.
+///
+/// Every learning rate (`(field, value)` in `lrs`) must be finite and in (0, 1], the betas in [0, 1),
+/// the weight decay finite and >= 0, the gradient clip finite and > 0. A NaN, negative or huge rate
+/// would otherwise train to NaN, which the loop only refuses after the run has spent its time.
+pub fn settings_error(lrs: &[(&str, f32)], betas: [f32; 2], weight_decay: f32, clip: f32) -> Option<String> {
+    if let Some((field, lr)) = lrs.iter().find(|(_, lr)| !(*lr > 0.0 && *lr <= 1.0)) {
+        return Some(format!("{field} = {lr} must be in (0, 1]"));
+    }
+    if let Some(b) = betas.iter().find(|b| !(0.0..1.0).contains(*b)) {
+        return Some(format!("train.betas = {betas:?}: {b} must be in [0, 1)"));
+    }
+    if !(weight_decay.is_finite() && weight_decay >= 0.0) {
+        return Some(format!("train.weight_decay = {weight_decay} must be finite and >= 0"));
+    }
+    if !(clip.is_finite() && clip > 0.0) {
+        return Some(format!("train.clip = {clip} must be finite and > 0"));
+    }
+    None
+}
+
 /// The bytes of `optimizer.safetensors` for `opt`.
 pub fn to_bytes(opt: &AdamW) -> Vec<u8> {
     let meta = HashMap::from([
