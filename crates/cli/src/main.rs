@@ -11,7 +11,7 @@ use wbwam_corpus::config::CorpusConfig;
 use wbwam_corpus::report::StatsTable;
 use wbwam_corpus::store::{merge_corpora, Corpus};
 use wbwam_motion::bvh::Bvh;
-use wbwam_motion::rig::{detect, RigProfile};
+use wbwam_motion::rig::{resolve, RigProfile};
 use wbwam_motion::source::{load_motion, Loaded};
 use wbwam_viz::preview::{corpus_preview, motion_preview};
 use wbwam_engine::simd::cpu_model;
@@ -194,6 +194,17 @@ enum MotionCmd {
     },
     /// List the built-in rig profiles.
     Rigs,
+    /// Write the mapping a BVH converts with (profile, name heuristic or skeleton alone) as a
+    /// mapping file to edit and pass back with --mapping.
+    Map {
+        /// Input BVH (.bvh, .bvh.gz).
+        input: PathBuf,
+        #[command(flatten)]
+        rig: RigArgs,
+        /// Output mapping file (TOML).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 #[derive(Subcommand)]
@@ -275,6 +286,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Demo { out, clips, seed, steps } => demo(&out, clips, seed, steps),
         Command::Motion(MotionCmd::Convert { input, rig, fps, out }) => convert(&input, &rig, fps, &out),
         Command::Motion(MotionCmd::Preview { input, rig, out, columns }) => preview(&input, &rig, &out, columns),
+        Command::Motion(MotionCmd::Map { input, rig, out }) => map(&input, &rig, &out),
         Command::Motion(MotionCmd::Rigs) => {
             for p in RigProfile::builtin() {
                 println!("{}", p.summary());
@@ -378,15 +390,46 @@ pub(crate) fn load_any(input: &Path, rig: &RigArgs, fps: f64) -> Result<Loaded> 
     load_motion(input, rig.profile()?, fps).with_context(|| format!("reading {}", input.display()))
 }
 
+/// Whether `input` is a canonical or SMPL-family `.npz` rather than a BVH.
+fn is_npz(input: &Path) -> bool {
+    input.extension().is_some_and(|e| e.eq_ignore_ascii_case("npz"))
+}
+
+/// The mapping `input` (a BVH) converts with, and which rule found it.
+fn mapping_of(input: &Path, rig: &RigArgs) -> Result<(Bvh, wbwam_motion::rig::Detection)> {
+    let bvh = Bvh::read(input)?;
+    let detection = resolve(&bvh, rig.profile()?).with_context(|| format!("mapping {}", input.display()))?;
+    Ok((bvh, detection))
+}
+
 fn convert(input: &Path, rig: &RigArgs, fps: f64, out: &Path) -> Result<()> {
-    let loaded = load_any(input, rig, fps)?;
+    let loaded = if is_npz(input) {
+        load_any(input, rig, fps)?
+    } else {
+        // Say which profile or rule maps the file (and, for a mapping the user has not seen, the
+        // mapping), then convert with exactly that profile.
+        let (_, detection) = mapping_of(input, rig)?;
+        println!("{}: {}", input.display(), detection.report());
+        load_motion(input, Some(detection.profile), fps).with_context(|| format!("reading {}", input.display()))?
+    };
     wbwam_motion::npz::write_canonical_npz(out, &loaded.motion, &loaded.rig)?;
     println!("{}", loaded.summary(input, out));
     Ok(())
 }
 
+fn map(input: &Path, rig: &RigArgs, out: &Path) -> Result<()> {
+    let (_, detection) = mapping_of(input, rig)?;
+    let text = detection
+        .mapping_file(input)
+        .with_context(|| format!("the mapping of {} has a rest frame the mapping-file notation cannot write", input.display()))?;
+    wbwam_atomic::write(out, text.as_bytes())?;
+    println!("{}: {}", input.display(), detection.report());
+    println!("wrote {}: edit it and convert with --mapping {}", out.display(), out.display());
+    Ok(())
+}
+
 fn preview(input: &Path, rig: &RigArgs, out: &Path, columns: usize) -> Result<()> {
-    if input.extension().is_some_and(|e| e == "npz") {
+    if is_npz(input) {
         // A canonical file (`motion convert`, `adapter apply`): the 63-D motion on the canonical skeleton.
         let (motion, source) = wbwam_motion::npz::read_canonical_npz(input)?;
         let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -396,13 +439,9 @@ fn preview(input: &Path, rig: &RigArgs, out: &Path, columns: usize) -> Result<()
         println!("{} -> {} (canonical motion from {source})", input.display(), out.display());
         return Ok(());
     }
-    let bvh = Bvh::read(input)?;
-    let profile = match rig.profile()? {
-        Some(p) => p,
-        None => detect(&bvh)?,
-    };
+    let (bvh, detection) = mapping_of(input, rig)?;
     let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let p = motion_preview(&bvh, profile, columns, &name).with_context(|| format!("previewing {}", input.display()))?;
+    let p = motion_preview(&bvh, detection.profile, columns, &name).with_context(|| format!("previewing {}", input.display()))?;
     save_png(&p.pixmap, out)?;
     println!("{} -> {} (rig {})", input.display(), out.display(), p.rig);
     for (canon, src) in p.mapping {

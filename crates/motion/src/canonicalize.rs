@@ -31,6 +31,14 @@
 //! - joints that end the canonical tree (head, wrists, toes) without a table entry keep their zero-pose
 //!   relation to the parent joint, i.e. a straight joint.
 //!
+//! A zero pose that does not stand upright in a Y-up world facing +Z (a Z-up world, a zero pose
+//! lying on its back, one facing -Z) is first turned onto the standing T-pose by one rotation `R0`
+//! (the profile's `zero_pose`, else the Z-up -> Y-up turn when the world is Z-up); the minimal swings
+//! above then start from the turned bone, `G_T = swing(R0 v, d) * R0`, and the pelvis up axis is
+//! `R0^-1 Y`. The swing alone would twist every limb whose bone the turn moves about itself (a
+//! T-pose arm along X in a Z-up file keeps its direction under the turn, but its frame turns 90
+//! degrees about it). The torso frames (two axes) do not depend on `R0`.
+//!
 //! Source joints between two mapped joints fold into the lower mapped joint through `G_s`. A canonical
 //! joint the source lacks gets the identity local rotation, so its segment continues its parent's
 //! direction (the chain stays straight there).
@@ -155,6 +163,17 @@ impl Canonicalizer {
             [15usize, 12, 9, 6, 3].iter().find_map(|&c| map[c].map(|_| src_vec(0, c)).filter(|v| norm(*v) > 1e-6))
         };
 
+        // The zero pose's turn onto the standing T-pose (module doc); `None` keeps the plain swings
+        // of a Y-up zero pose that stands facing +Z, exactly as before the turn existed.
+        let turn = match (profile.zero_pose, profile.up) {
+            (Some(m), _) => Some(Quat::from_matrix(m)),
+            (None, Axis::Z) => Some(crate::skeleton::Z_UP_TO_Y_UP),
+            (None, _) => None,
+        };
+        let swing = |v: Vec3, d: Vec3| match turn {
+            Some(r) => Quat::from_two_vectors(r.rotate(v), d) * r,
+            None => Quat::from_two_vectors(v, d),
+        };
         let mut rest = [Quat::IDENTITY; NUM_SKELETON_JOINTS];
         let torso = [0usize, 3, 6, 9, 12, 15];
         for c in 0..NUM_SKELETON_JOINTS {
@@ -163,7 +182,8 @@ impl Canonicalizer {
             let bone = below.map(|b| (src_vec(c, b), sub(canon[b], canon[c])));
             let table = profile.frames.get(&bvh.joints[s].name).copied();
             rest[c] = if c == 0 {
-                let up = match table {
+                // The pelvis's table, else a stated zero-pose turn, says where up is in the zero pose.
+                let up = match table.or(profile.zero_pose) {
                     Some(m) => Quat::from_matrix(m).conj().rotate([0.0, 1.0, 0.0]),
                     None => upright_or_spine(profile.up.unit(), spine_of_pelvis()),
                 };
@@ -194,11 +214,11 @@ impl Canonicalizer {
                 };
                 match upper_left {
                     Some(left) => Quat::from_frames(v, left, d, [1.0, 0.0, 0.0]),
-                    None => Quat::from_two_vectors(v, d),
+                    None => swing(v, d),
                 }
             } else {
                 match bone {
-                    Some((v, d)) => Quat::from_two_vectors(v, d),
+                    Some((v, d)) => swing(v, d),
                     None => rest[PARENTS[c] as usize],
                 }
             };

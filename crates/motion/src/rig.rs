@@ -7,6 +7,9 @@
 //! name = "my-rig"
 //! units_to_m = 0.01          # optional; inferred from the skeleton's height when absent
 //! up = "y"                   # the source world's up axis, "y" (default) or "z"
+//! zero_pose = "z:-y x:+x"    # optional: the zero pose's turn onto the standing T-pose (source
+//!                            # world axis -> canonical axis), for a zero pose that does not stand
+//!                            # upright in that world facing forward; default: `up` turned to Y
 //! [joints]                   # canonical joint name -> source joint name (pelvis and any of the 21)
 //! pelvis = "Hips"
 //! left_knee = "LeftLeg"
@@ -18,6 +21,12 @@
 //! Each canonical joint maps to the source joint whose rotation swings the same body segment; source
 //! joints between two mapped joints (twist bones, extra spine segments) fold into the mapped joint
 //! below them, and joints below the last mapped one (fingers, toe ends) are ignored.
+//!
+//! Without `--rig` or `--mapping`, [`detect_explained`] tries three rules in order: a built-in
+//! profile whose joints all appear, the name heuristic ([`heuristic`]), then the skeleton alone
+//! ([`crate::rig_geometry`]). For the last two the world's up axis, the zero pose's orientation and,
+//! where needed, the pelvis frame are read from the file ([`crate::orientation`]); the result can be
+//! written as a mapping file ([`Detection::mapping_file`]) that reproduces the same conversion.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -49,6 +58,19 @@ pub enum RigError {
     /// No profile was named and none matched.
     #[error("no rig profile matches this skeleton and the name heuristic found no {missing}; give --rig NAME or --mapping FILE (joints: {joints})")]
     Undetected { missing: String, joints: String },
+    /// No profile matched, the names gave no mapping and the skeleton alone gave no unambiguous one.
+    #[error("no rig profile matches this skeleton, the name heuristic found no {missing}, and the skeleton alone does not map it: {skeleton}; give --rig NAME or --mapping FILE (joints: {joints})")]
+    Unmapped {
+        /// Canonical joints the name heuristic could not find.
+        missing: String,
+        /// Why the skeleton fallback failed, naming the joints (boxed: it is large and rare).
+        skeleton: Box<crate::rig_geometry::GeometryError>,
+        /// Every joint of the file.
+        joints: String,
+    },
+    /// A mapping was found but no reading of the file's up axis or pelvis frame is consistent.
+    #[error(transparent)]
+    Orientation(#[from] crate::orientation::OrientationError),
 }
 
 /// A signed axis, e.g. `-y`.
@@ -61,6 +83,26 @@ pub struct SignedAxis {
 }
 
 impl SignedAxis {
+    /// The six signed axes, +x first.
+    pub const ALL: [SignedAxis; 6] = [
+        SignedAxis { axis: Axis::X, sign: 1.0 },
+        SignedAxis { axis: Axis::X, sign: -1.0 },
+        SignedAxis { axis: Axis::Y, sign: 1.0 },
+        SignedAxis { axis: Axis::Y, sign: -1.0 },
+        SignedAxis { axis: Axis::Z, sign: 1.0 },
+        SignedAxis { axis: Axis::Z, sign: -1.0 },
+    ];
+
+    /// The signed axis nearest to `v` (largest dot product), and the angle to it in degrees.
+    pub fn nearest(v: [f64; 3]) -> (SignedAxis, f64) {
+        let n = crate::rotation::norm(v).max(f64::MIN_POSITIVE);
+        let (best, cos) = SignedAxis::ALL
+            .iter()
+            .map(|a| (*a, crate::rotation::dot(a.vector(), v) / n))
+            .fold((SignedAxis::ALL[0], f64::NEG_INFINITY), |acc, x| if x.1 > acc.1 { x } else { acc });
+        (best, cos.clamp(-1.0, 1.0).acos().to_degrees())
+    }
+
     fn parse(s: &str) -> Option<SignedAxis> {
         let (sign, rest) = match s.as_bytes().first()? {
             b'-' => (-1.0, &s[1..]),
@@ -77,6 +119,17 @@ impl SignedAxis {
     }
 }
 
+impl std::fmt::Display for SignedAxis {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let axis = match self.axis {
+            Axis::X => 'x',
+            Axis::Y => 'y',
+            Axis::Z => 'z',
+        };
+        write!(f, "{}{axis}", if self.sign < 0.0 { '-' } else { '+' })
+    }
+}
+
 /// A rig profile: the mapping of canonical joints to source joints, with units and rest frames.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RigProfile {
@@ -86,6 +139,10 @@ pub struct RigProfile {
     pub units_to_m: Option<f64>,
     /// The source world's up axis (Y or Z).
     pub up: Axis,
+    /// The turn taking the zero pose onto the standing canonical T-pose (source world axes ->
+    /// canonical axes), for a zero pose that lies or faces another way; `None`: the zero pose stands
+    /// upright in the world (`up`) and faces forward (+Z when Y is up, -Y when Z is up).
+    pub zero_pose: Option<Mat3>,
     /// Source joint name for each canonical skeleton joint (index 0 = pelvis); `None` = missing.
     pub joints: [Option<String>; NUM_SKELETON_JOINTS],
     /// Rest frames given by the profile: source joint name -> rotation taking source local axes to
@@ -101,6 +158,7 @@ struct ProfileFile {
     name: String,
     units_to_m: Option<f64>,
     up: Option<String>,
+    zero_pose: Option<String>,
     root: Option<String>,
     joints: BTreeMap<String, String>,
     #[serde(default)]
@@ -154,7 +212,58 @@ impl RigProfile {
         for (joint, spec) in &f.frames {
             frames.insert(joint.clone(), parse_frame(spec).ok_or_else(|| invalid(format!("bad frame spec {spec:?} for {joint}: expected two `local:canonical` pairs like \"x:-y z:-x\" that form a rotation")))?);
         }
-        Ok(RigProfile { name: f.name, units_to_m: f.units_to_m, up, joints, frames, root: f.root })
+        let zero_pose = match &f.zero_pose {
+            Some(spec) => Some(parse_frame(spec).ok_or_else(|| invalid(format!("bad zero_pose spec {spec:?}: expected two `source:canonical` axis pairs like \"z:-y x:+x\" that form a rotation")))?),
+            None => None,
+        };
+        Ok(RigProfile { name: f.name, units_to_m: f.units_to_m, up, zero_pose, joints, frames, root: f.root })
+    }
+
+    /// The profile as mapping-file TOML, `header` lines first as comments: [`RigProfile::from_toml`]
+    /// of the text gives this profile back. `None` where a rest frame or the zero-pose turn is not
+    /// a signed permutation of axes, which the `x:-y` notation cannot write.
+    pub fn to_toml(&self, header: &[String]) -> Option<String> {
+        let quoted = |s: &str| toml::Value::String(s.to_string()).to_string();
+        let mut out = String::new();
+        for line in header {
+            for l in line.lines() {
+                out.push_str(&format!("# {l}\n"));
+            }
+        }
+        out.push_str(&format!("name = {}\n", quoted(&self.name)));
+        if let Some(u) = self.units_to_m {
+            out.push_str(&format!("units_to_m = {u:?}\n"));
+        }
+        out.push_str(&format!("up = \"{}\"\n", if self.up == Axis::Z { "z" } else { "y" }));
+        if let Some(m) = &self.zero_pose {
+            out.push_str(&format!("zero_pose = {}\n", quoted(&frame_spec(m)?)));
+        }
+        if let Some(r) = &self.root {
+            out.push_str(&format!("root = {}\n", quoted(r)));
+        }
+        out.push_str("\n[joints]\n");
+        for (c, name) in self.joints.iter().enumerate() {
+            match name {
+                Some(n) => out.push_str(&format!("{} = {}\n", JOINT_NAMES[c], quoted(n))),
+                // Written as a comment so the user sees what is missing and can fill it in.
+                None => out.push_str(&format!("# {} = \"\"   (not found: its segment continues its parent's)\n", JOINT_NAMES[c])),
+            }
+        }
+        if !self.frames.is_empty() {
+            out.push_str("\n[frames]\n");
+            // Mapped joints in canonical order, each named; then any other entries.
+            let canonical = |joint: &str| self.joints.iter().position(|n| n.as_deref() == Some(joint));
+            let mut entries: Vec<(&String, &Mat3)> = self.frames.iter().collect();
+            entries.sort_by_key(|(joint, _)| canonical(joint).unwrap_or(NUM_SKELETON_JOINTS));
+            for (joint, m) in entries {
+                let line = format!("{} = {}", quoted(joint), quoted(&frame_spec(m)?));
+                match canonical(joint) {
+                    Some(c) => out.push_str(&format!("{line:<28} # {}\n", JOINT_NAMES[c])),
+                    None => out.push_str(&format!("{line}\n")),
+                }
+            }
+        }
+        Some(out)
     }
 
     /// Read a user mapping file.
@@ -218,24 +327,116 @@ impl RigProfile {
 }
 
 /// Pick a profile for `bvh`: the built-in profile whose joints are all present (the one naming the
-/// most joints wins), else the name-alias heuristic.
+/// most joints wins), else the name-alias heuristic, else the skeleton alone (see
+/// [`detect_explained`], which also says which rule it was).
 pub fn detect(bvh: &Bvh) -> Result<RigProfile, RigError> {
+    detect_explained(bvh).map(|d| d.profile)
+}
+
+/// The rule that mapped a file.
+#[derive(Clone, Debug, PartialEq)]
+pub enum MappingRule {
+    /// A profile the user named (`--rig NAME` or `--mapping FILE`).
+    Chosen,
+    /// A built-in profile whose joints all appear in the file.
+    Profile,
+    /// The name heuristic ([`heuristic`]).
+    Names,
+    /// The skeleton alone ([`crate::rig_geometry`]), read in this pose.
+    Skeleton(crate::rig_geometry::ReadPose),
+}
+
+/// A file's mapping, the rule that found it and what was read from the file on the way.
+#[derive(Clone, Debug)]
+pub struct Detection {
+    /// The profile to convert with.
+    pub profile: RigProfile,
+    /// Which rule found it.
+    pub rule: MappingRule,
+    /// What the rule read from the file (up axis, zero pose, pelvis frame, folded twist joints),
+    /// one sentence each, for the user.
+    pub notes: Vec<String>,
+}
+
+impl Detection {
+    /// One line naming the rule, then the notes, then (for the name heuristic and the skeleton
+    /// fallback, whose result the user has not seen) the mapping, one canonical joint a line.
+    pub fn report(&self) -> String {
+        let p = &self.profile;
+        let mut s = match &self.rule {
+            MappingRule::Chosen => format!("mapped by the profile `{}` the command line names (--rig or --mapping)", p.name),
+            MappingRule::Profile => format!("mapped by the built-in profile `{}` (all {} of its joints present)", p.name, p.joints.iter().flatten().count()),
+            MappingRule::Names => "mapped by the name heuristic (no built-in profile matches)".to_string(),
+            MappingRule::Skeleton(pose) => format!("mapped from the skeleton alone, read in {pose} (no built-in profile matches and the joint names say nothing)"),
+        };
+        for n in &self.notes {
+            s += &format!("\n  {n}");
+        }
+        if matches!(self.rule, MappingRule::Names | MappingRule::Skeleton(_)) {
+            for (c, name) in p.joints.iter().enumerate() {
+                s += &format!("\n  {:<15} <- {}", JOINT_NAMES[c], name.as_deref().unwrap_or("(missing: identity)"));
+            }
+        }
+        s
+    }
+
+    /// The mapping as a mapping file for `--mapping`, headed by comments naming `source` and the rule
+    /// (see [`RigProfile::to_toml`]).
+    pub fn mapping_file(&self, source: &Path) -> Option<String> {
+        let mut header = vec![
+            format!("Mapping of {} onto the canonical skeleton, written by `wbwam motion map`.", source.display()),
+            "Edit it and pass it back with `--mapping FILE`; the format is described in the README.".to_string(),
+        ];
+        header.extend(self.report().lines().map(str::to_string).take(1 + self.notes.len()));
+        self.profile.to_toml(&header)
+    }
+}
+
+/// The mapping of `bvh` by the first rule that maps it: a built-in profile whose joints all appear
+/// (the one naming the most joints wins), the name heuristic, the skeleton alone. For the last two
+/// the world's up axis, the zero pose's orientation and, for a zero pose that does not stand, the
+/// pelvis and limb frames are read from the file ([`crate::orientation::read_orientation`]); a
+/// built-in profile states them.
+pub fn detect_explained(bvh: &Bvh) -> Result<Detection, RigError> {
     let best = RigProfile::builtin_ref()
         .iter()
         .filter(|p| p.matches(bvh))
         .max_by_key(|p| (p.root.is_some(), p.joints.iter().flatten().count()));
-    match best {
-        Some(p) => Ok(p.clone()),
-        None => heuristic(bvh),
+    if let Some(p) = best {
+        return Ok(Detection { profile: p.clone(), rule: MappingRule::Profile, notes: vec![] });
+    }
+    let (mut profile, rule, mut notes) = match heuristic(bvh) {
+        Ok(p) => (p, MappingRule::Names, vec![]),
+        Err(RigError::Undetected { missing, joints }) => match crate::rig_geometry::read_skeleton(bvh) {
+            Ok(reading) => {
+                let notes = reading.notes(bvh);
+                (reading.profile(bvh), MappingRule::Skeleton(reading.pose), notes)
+            }
+            Err(skeleton) => return Err(RigError::Unmapped { missing, skeleton: Box::new(skeleton), joints }),
+        },
+        Err(e) => return Err(e),
+    };
+    notes.extend(crate::orientation::read_orientation(bvh, &mut profile)?);
+    Ok(Detection { profile, rule, notes })
+}
+
+/// The mapping of `bvh` with the profile the user chose, if any (checked against the file), else
+/// [`detect_explained`].
+pub fn resolve(bvh: &Bvh, chosen: Option<RigProfile>) -> Result<Detection, RigError> {
+    match chosen {
+        Some(p) => {
+            p.validate(bvh)?;
+            Ok(Detection { profile: p, rule: MappingRule::Chosen, notes: vec![] })
+        }
+        None => detect_explained(bvh),
     }
 }
 
-fn parse_frame(spec: &str) -> Option<Mat3> {
+/// A rest-frame rotation from `local:canonical` signed-axis pairs (see the module doc), or `None`
+/// unless exactly two pairs form a rotation.
+pub fn frame_from_pairs(pairs: &[(SignedAxis, SignedAxis)]) -> Option<Mat3> {
     let mut cols: [Option<[f64; 3]>; 3] = [None; 3];
-    for pair in spec.split_whitespace() {
-        let (l, c) = pair.split_once(':')?;
-        let local = SignedAxis::parse(l)?;
-        let canon = SignedAxis::parse(c)?;
+    for (local, canon) in pairs {
         // Column `local.axis` of the matrix is where that local axis goes.
         cols[local.axis.index()] = Some(crate::rotation::scale(canon.vector(), local.sign));
     }
@@ -250,6 +451,27 @@ fn parse_frame(spec: &str) -> Option<Mat3> {
     let m = [[c[0][0], c[1][0], c[2][0]], [c[0][1], c[1][1], c[2][1]], [c[0][2], c[1][2], c[2][2]]];
     let det = crate::rotation::dot(c[0], crate::rotation::cross(c[1], c[2]));
     (det - 1.0).abs().lt(&1e-9).then_some(m)
+}
+
+fn parse_frame(spec: &str) -> Option<Mat3> {
+    let mut pairs = Vec::new();
+    for pair in spec.split_whitespace() {
+        let (l, c) = pair.split_once(':')?;
+        pairs.push((SignedAxis::parse(l)?, SignedAxis::parse(c)?));
+    }
+    frame_from_pairs(&pairs)
+}
+
+/// The `x:+y y:-x` notation of a rest frame whose columns are signed axes (the inverse of the
+/// parser), or `None` for any other rotation.
+pub fn frame_spec(m: &Mat3) -> Option<String> {
+    let mut parts = Vec::new();
+    for (local, name) in [(0usize, 'x'), (1, 'y')] {
+        let col = [m[0][local], m[1][local], m[2][local]];
+        let canon = SignedAxis::ALL.iter().find(|a| a.vector() == col)?;
+        parts.push(format!("{name}:{canon}"));
+    }
+    Some(parts.join(" "))
 }
 
 /// Stems that a lower-case side letter may prefix, as the CMU ASF/AMC skeleton names its bones
@@ -394,12 +616,13 @@ pub fn heuristic(bvh: &Bvh) -> Result<RigProfile, RigError> {
             joints: bvh.joints.iter().map(|j| j.name.as_str()).collect::<Vec<_>>().join(" "),
         });
     }
-    Ok(RigProfile { name: "heuristic".into(), units_to_m: None, up: Axis::Y, joints, frames: BTreeMap::new(), root: None })
+    Ok(RigProfile { name: "heuristic".into(), units_to_m: None, up: Axis::Y, zero_pose: None, joints, frames: BTreeMap::new(), root: None })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rotation::Quat;
 
     #[test]
     fn builtin_profiles_parse_and_have_unique_names() {
@@ -470,6 +693,40 @@ mod tests {
         assert_eq!(get("spine1"), "mixamorig:Spine");
         assert_eq!(get("spine3"), "mixamorig:Spine2");
         assert_eq!(get("pelvis"), "mixamorig:Hips");
+    }
+
+    #[test]
+    fn every_builtin_profile_survives_the_mapping_file_round_trip() {
+        for p in RigProfile::builtin() {
+            let text = p.to_toml(&["a header line".to_string()]).unwrap_or_else(|| panic!("{} cannot be written", p.name));
+            assert!(text.starts_with("# a header line\n"), "{text}");
+            let back = RigProfile::from_toml(&text, Path::new("round-trip.toml")).unwrap_or_else(|e| panic!("{}: {e}\n{text}", p.name));
+            assert_eq!(back, p, "{}", p.name);
+        }
+    }
+
+    #[test]
+    fn zero_pose_and_odd_names_round_trip() {
+        let mut p = RigProfile::by_name("cmu-mb31").unwrap();
+        p.zero_pose = parse_frame("z:-y x:+x");
+        p.up = Axis::Z;
+        p.joints[0] = Some("mixamorig:Hips \"quoted\"".to_string());
+        p.joints[12] = None;
+        p.frames.insert("mixamorig:Hips \"quoted\"".to_string(), parse_frame("x:+y z:+x").unwrap());
+        let text = p.to_toml(&[]).unwrap();
+        assert_eq!(RigProfile::from_toml(&text, Path::new("x.toml")).unwrap(), p, "{text}");
+        assert!(text.contains("# neck = "), "a missing joint is written as a comment: {text}");
+        // Not a signed permutation: the notation cannot write it.
+        p.zero_pose = Some(Quat::from_axis_angle([0.1, 0.0, 0.0]).to_matrix());
+        assert!(p.to_toml(&[]).is_none());
+    }
+
+    #[test]
+    fn frame_spec_inverts_the_parser() {
+        for spec in ["x:-y z:-x", "x:+y z:+x", "x:+x y:+y", "y:-z z:+x", "x:-x y:-y"] {
+            let m = parse_frame(spec).unwrap();
+            assert_eq!(parse_frame(&frame_spec(&m).unwrap()), Some(m), "{spec}");
+        }
     }
 
     #[test]
