@@ -7,8 +7,9 @@
 //! Nothing the file says about itself is trusted: the `Frames:` count only bounds what is read
 //! (memory is reserved for what the text can hold, never for what the header claims), and every
 //! number is checked where it enters: a frame time outside [`FRAME_TIME_RANGE_S`], a non-finite
-//! channel value, a rotation beyond [`MAX_ROTATION_DEG`] or a position beyond [`MAX_POSITION`] is
-//! an error naming the line, the channel and the value.
+//! channel value, a rotation beyond [`MAX_ROTATION_DEG`] or a position (channel or OFFSET) beyond
+//! [`MAX_POSITION`] is an error naming the line, the channel and the value. A joint has at most one
+//! CHANNELS line (a second would shift every later channel of every frame).
 
 use std::path::{Path, PathBuf};
 
@@ -310,6 +311,11 @@ impl<'a, I: Iterator<Item = (usize, &'a str)>> Parser<'a, I> {
                     for (k, slot) in v.iter_mut().enumerate() {
                         let t = tok.next().ok_or_else(|| self.err(i, format!("OFFSET needs 3 numbers, found {k}")))?;
                         *slot = parse_f64(t).ok_or_else(|| self.err(i, format!("bad number `{}` in OFFSET", clip(t))))?;
+                        // Written as "not within" so that NaN is caught too.
+                        #[allow(clippy::neg_cmp_op_on_partial_ord)]
+                        if !(slot.abs() <= MAX_POSITION) {
+                            return Err(self.err(i, format!("OFFSET value {} is not a finite number within +-{MAX_POSITION} units", clip(t))));
+                        }
                     }
                     match stack.last() {
                         Some(Some(j)) => joints[*j].offset = v,
@@ -324,6 +330,9 @@ impl<'a, I: Iterator<Item = (usize, &'a str)>> Parser<'a, I> {
                     let Some(Some(j)) = stack.last().copied() else {
                         return Err(self.err(i, "CHANNELS outside a joint"));
                     };
+                    if !joints[j].channels.is_empty() {
+                        return Err(self.err(i, format!("a second CHANNELS line for joint `{}`", clip(&joints[j].name))));
+                    }
                     let n_text = tok.next().ok_or_else(|| self.err(i, "CHANNELS without a count"))?;
                     let n: usize = n_text.parse().map_err(|_| self.err(i, format!("bad channel count `{}`", clip(n_text))))?;
                     let names: Vec<&str> = tok.collect();
@@ -518,6 +527,24 @@ mod tests {
         assert!(err.contains("Hips Position(Z): value -2e6 is beyond +-1000000 units"), "{err}");
         // Large but plausible values still read.
         assert!(Bvh::parse(&altered("1 2 3 0 0 0 90 0 0", "1 2 3 0 0 0 9999 0 0"), p()).is_ok());
+    }
+
+    /// Found by `wbwam-fuzz bvh` (crates/fuzz): a joint with two CHANNELS lines counted both in the
+    /// channel total but kept only the second list, so reading a frame indexed past the channel
+    /// kinds and panicked; and an End Site OFFSET of 1e400 went through as infinity.
+    #[test]
+    fn a_second_channels_line_and_an_infinite_offset_are_errors() {
+        let chans = "\t\tCHANNELS 3 Zrotation Xrotation Yrotation\n";
+        let text = SMALL
+            .replacen(chans, &format!("{chans}{chans}"), 1)
+            .replace("1 2 3 0 0 0 90 0 0\n", "1 2 3 0 0 0 90 0 0 0 0 0\n")
+            .replace("1 2 3 0 0 0 0 90 0\n", "1 2 3 0 0 0 0 90 0 0 0 0\n");
+        let err = Bvh::parse(&text, p()).unwrap_err().to_string();
+        assert!(err.contains("test.bvh:10:") && err.contains("a second CHANNELS line for joint `Leg`"), "{err}");
+        let err = Bvh::parse(&altered("\t\t\tOFFSET 0 -10 0", "\t\t\tOFFSET 0 -1e400 0"), p()).unwrap_err().to_string();
+        assert!(err.contains("test.bvh:12:") && err.contains("OFFSET value -1e400"), "{err}");
+        let err = Bvh::parse(&altered("\t\tOFFSET 0 -10 0\n\t\tCHANNELS", "\t\tOFFSET 0 nan 0\n\t\tCHANNELS"), p()).unwrap_err().to_string();
+        assert!(err.contains("test.bvh:8:") && err.contains("OFFSET value nan"), "{err}");
     }
 
     #[test]

@@ -164,15 +164,20 @@ pub enum SmplError {
         /// Where it came from: an array name or `options`.
         origin: String,
     },
-    /// A rotation or translation value is NaN or infinite.
-    #[error("{}: array `{array}` holds a non-finite value at frame {frame}", .path.display())]
-    NonFinite {
+    /// A rotation, translation or shape value is NaN, infinite or beyond its limit
+    /// ([`MAX_AXIS_ANGLE_RAD`], [`MAX_TRANSLATION_M`], [`MAX_BETA`]).
+    #[error("{}: array `{array}` frame {frame}: value {value:?} is not a finite number within +-{limit}", .path.display())]
+    BadValue {
         /// The file.
         path: PathBuf,
         /// The array.
         array: String,
-        /// The first frame with such a value.
+        /// The first frame (row) with such a value.
         frame: usize,
+        /// The value.
+        value: f64,
+        /// The limit it broke.
+        limit: f64,
     },
 }
 
@@ -205,6 +210,14 @@ impl Rows {
     }
 }
 
+/// Largest axis-angle component accepted, rad: 10^4 degrees, the BVH reader's rotation limit (a
+/// finite 1e300 would turn into NaN in the quaternion).
+pub const MAX_AXIS_ANGLE_RAD: f64 = crate::bvh::MAX_ROTATION_DEG * std::f64::consts::PI / 180.0;
+/// Largest translation component accepted, m (the BVH reader's position limit).
+pub const MAX_TRANSLATION_M: f64 = crate::bvh::MAX_POSITION;
+/// Largest shape coefficient accepted: SMPL betas are unit-variance PCA coefficients, a few at most.
+pub const MAX_BETA: f64 = 1e3;
+
 /// Read an SMPL-family npz (layouts and conventions in the module doc) into the canonical space.
 pub fn read_smpl_npz(path: impl AsRef<Path>, options: &SmplOptions) -> Result<SmplMotion, SmplError> {
     let path = path.as_ref();
@@ -230,11 +243,16 @@ pub fn read_smpl_npz(path: impl AsRef<Path>, options: &SmplOptions) -> Result<Sm
     let betas = if r.contains("betas") { read_betas(&mut r)? } else { Vec::new() };
 
     let [orient_name, body_name, trans_name] = raw.names;
-    for (name, values, width) in
-        [(orient_name, &raw.orient, 3), (body_name, &raw.body, POSE_DIM), (trans_name, &raw.trans, 3)]
-    {
-        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-            return Err(SmplError::NonFinite { path: path.to_path_buf(), array: name.to_owned(), frame: i / width });
+    for (name, values, width, limit) in [
+        (orient_name, &raw.orient, 3, MAX_AXIS_ANGLE_RAD),
+        (body_name, &raw.body, POSE_DIM, MAX_AXIS_ANGLE_RAD),
+        (trans_name, &raw.trans, 3, MAX_TRANSLATION_M),
+        ("betas", &betas, betas.len().max(1), MAX_BETA),
+    ] {
+        // "Not within" so that NaN, which fails every comparison, is caught too.
+        if let Some(i) = values.iter().position(|v| !(v.abs() <= limit)) {
+            let array = name.to_owned();
+            return Err(SmplError::BadValue { path: path.to_path_buf(), array, frame: i / width, value: values[i], limit });
         }
     }
     let raw_max_abs_axis_angle = raw.orient.iter().chain(&raw.body).fold(0.0f64, |m, v| m.max(v.abs()));
@@ -679,6 +697,34 @@ mod tests {
             vec![("global_orient", Member::F8(&[2, 3], vec![0.0; 6])), ("body_pose", Member::F8(&[2, 63], pose))],
         );
         let err = read_smpl_npz(&path, &SmplOptions { fps: Some(30.0), up: None }).unwrap_err();
-        assert!(matches!(&err, SmplError::NonFinite { array, frame: 1, .. } if array == "body_pose"), "{err}");
+        assert!(matches!(&err, SmplError::BadValue { array, frame: 1, .. } if array == "body_pose"), "{err}");
+    }
+
+    /// Found by `wbwam-fuzz amass-npz` (crates/fuzz): finite but absurd values went through and came
+    /// out non-finite (an axis-angle of 1e300 as a NaN rotation, a translation of 1e308 as an f32
+    /// infinity, a beta of -inf as is). Each is now an error naming the array, the frame and the value.
+    #[test]
+    fn absurd_values_are_rejected_before_they_turn_non_finite() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("absurd.npz");
+        let opts = SmplOptions { fps: Some(30.0), up: None };
+        let case = |orient: f64, trans: f64, beta: f64| {
+            let members = vec![
+                ("global_orient", Member::F8(&[2, 3], vec![0.0, 0.0, 0.0, orient, 0.0, 0.0])),
+                ("body_pose", Member::F8(&[2, 63], vec![0.1; 126])),
+                ("transl", Member::F8(&[2, 3], vec![0.0, trans, 0.0, 0.0, 0.0, 0.0])),
+                ("betas", Member::F8(&[10], vec![0.0, 0.0, beta, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])),
+            ];
+            write(&path, members);
+            read_smpl_npz(&path, &opts)
+        };
+        case(6.0, 1.5, 2.0).unwrap();
+        let err = case(1e300, 0.0, 0.0).unwrap_err();
+        assert!(matches!(&err, SmplError::BadValue { array, frame: 1, .. } if array == "global_orient"), "{err}");
+        assert!(err.to_string().contains("absurd.npz") && err.to_string().contains("1e300"), "{err}");
+        let err = case(0.0, 1e308, 0.0).unwrap_err();
+        assert!(matches!(&err, SmplError::BadValue { array, frame: 0, .. } if array == "transl"), "{err}");
+        let err = case(0.0, 0.0, f64::NEG_INFINITY).unwrap_err();
+        assert!(matches!(&err, SmplError::BadValue { array, .. } if array == "betas"), "{err}");
     }
 }
