@@ -88,6 +88,7 @@ fn step_bar(total: u64, label: &str) -> ProgressBar {
 /// Runs pretraining with a progress bar; prints held-out checks as they come.
 pub fn run_pretrain(config: &Stage1Config, resume: bool, label: &str) -> Result<TrainSummary> {
     let corpus = Corpus::open(&config.data.corpus).with_context(|| format!("opening corpus {}", config.data.corpus.display()))?;
+    corpus.verify().with_context(|| format!("verifying corpus {}", config.data.corpus.display()))?;
     let mc = config.model_config()?;
     println!("{label}: Motion Expert {} ({} parameters), batch {}, {} steps, corpus {}", config.model.preset, mc.param_count(), config.train.batch, config.train.steps, config.data.corpus.display());
     let bar = step_bar(config.train.steps, label);

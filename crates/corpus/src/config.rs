@@ -51,6 +51,9 @@ pub enum ConfigError {
     /// A value is out of range.
     #[error("{path}: source `{source_name}`: {message}")]
     Invalid { path: PathBuf, source_name: String, message: String },
+    /// A quality-filter threshold is not a positive finite number (NaN would pass every sequence).
+    #[error("{path}: [filters] {key} = {value:?} must be a positive finite number")]
+    Filter { path: PathBuf, key: &'static str, value: f64 },
 }
 
 /// What to do with a sequence that has a discontinuity.
@@ -78,6 +81,16 @@ pub struct Filters {
     pub max_root_step_m: f64,
     /// Drop or split at discontinuities.
     pub on_discontinuity: OnDiscontinuity,
+}
+
+impl Filters {
+    /// The first threshold that is not a positive finite number, with its key: NaN compares false
+    /// and would let every sequence through, a negative or infinite one reject or pass them all.
+    pub fn first_invalid(&self) -> Option<(&'static str, f64)> {
+        [("max_abs_axis_angle", self.max_abs_axis_angle), ("max_joint_step_deg", self.max_joint_step_deg), ("max_root_step_m", self.max_root_step_m)]
+            .into_iter()
+            .find(|&(_, v)| !(v.is_finite() && v > 0.0))
+    }
 }
 
 impl Default for Filters {
@@ -288,6 +301,9 @@ impl CorpusConfig {
     /// Checks every source and resolves its paths against `root` (itself relative to `base`).
     fn resolve(mut self, origin: &Path, base: &Path) -> Result<CorpusConfig, ConfigError> {
         let c = &mut self;
+        if let Some((key, value)) = c.filters.first_invalid() {
+            return Err(ConfigError::Filter { path: origin.to_owned(), key, value });
+        }
         let root = match &c.root {
             Some(r) => base.join(r),
             None => base.to_owned(),
@@ -307,8 +323,8 @@ impl CorpusConfig {
                 return Err(invalid(format!("text = {:?} needs text_path", s.text)));
             }
             if let Some(f) = s.fps {
-                if !(f.is_finite() && f > 0.0) {
-                    return Err(invalid(format!("fps must be a positive number, not {f}")));
+                if !wbwam_motion::motion::fps_is_plausible(f) {
+                    return Err(invalid(format!("fps must be within 0.1..10000, not {f}")));
                 }
             }
             s.check_humanoid().map_err(invalid)?;
@@ -327,5 +343,30 @@ impl CorpusConfig {
     pub fn from_file(path: &Path) -> Result<CorpusConfig, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.to_owned(), source })?;
         CorpusConfig::from_toml(&text, path, path.parent().unwrap_or(Path::new(".")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SOURCE: &str = "[[source]]\nname = \"cmu\"\nformat = \"bvh\"\npaths = [\"*.bvh\"]\n";
+
+    fn parse(text: &str) -> Result<CorpusConfig, ConfigError> {
+        CorpusConfig::from_toml(text, Path::new("c.toml"), Path::new("."))
+    }
+
+    /// Issue 20 (found by wbwam-fuzz): `nan`, `-inf`, zero and negative thresholds are errors naming
+    /// the key and the value; the defaults and a changed positive one parse.
+    #[test]
+    fn filter_thresholds_must_be_positive_and_finite() {
+        assert_eq!(parse(SOURCE).unwrap().filters, Filters::default());
+        let ok = parse(&format!("[filters]\nmax_root_step_m = 0.25\n{SOURCE}")).unwrap();
+        assert_eq!(ok.filters.max_root_step_m, 0.25);
+        for (key, value) in [("max_root_step_m", "nan"), ("max_abs_axis_angle", "-1e309"), ("max_joint_step_deg", "0.0"), ("max_joint_step_deg", "-3.0")] {
+            let err = parse(&format!("[filters]\n{key} = {value}\n{SOURCE}")).unwrap_err();
+            assert!(matches!(err, ConfigError::Filter { key: k, .. } if k == key), "{key} = {value}: {err}");
+            assert!(err.to_string().starts_with("c.toml: [filters] ") && err.to_string().contains(key), "{err}");
+        }
     }
 }

@@ -50,6 +50,15 @@ pub enum LerobotReadError {
         #[source]
         source: ParquetError,
     },
+    /// The parquet crate panicked decoding a page (parquet 60.2 unwraps on some corrupt page headers
+    /// and definition levels, found by wbwam-fuzz); caught, so a corrupt file is an error, not a crash.
+    #[error("{}: the parquet decoder failed on a corrupt page: {message}", .path.display())]
+    Decoder {
+        /// The parquet file.
+        path: PathBuf,
+        /// The decoder's panic message.
+        message: String,
+    },
     /// A parquet file reads but its columns are not a LeRobot episode's (a missing column, a wrong
     /// length, type or value, rows out of frame order).
     #[error("{}: {reason}", .path.display())]

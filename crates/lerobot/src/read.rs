@@ -232,10 +232,21 @@ fn column_kind(field: &Type) -> Option<ColumnKind> {
 
 /// Reads every float32 (scalar or list) and int64 column of the LeRobot episode file `path`.
 ///
-/// Each list column must have the same length in every row (its dim); null values are errors, as
-/// LeRobot never writes them. Errors name the file, the column and the row.
+/// Each list column must have the same length in every row (its dim); null values and non-finite
+/// floats are errors, as LeRobot never writes them. Errors name the file, the column and the row.
+///
+/// The parquet crate's decoder panics on some corrupt pages instead of returning an error (the
+/// newest release, 60.2, still does); the read runs under `catch_unwind` so that such a file is a
+/// [`LerobotReadError::Decoder`], as every other corruption is an error.
 pub fn read_lerobot_columns(path: impl AsRef<Path>) -> Result<LeRobotColumns, LerobotReadError> {
     let path = path.as_ref();
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| read_columns(path))).unwrap_or_else(|panic| {
+        let message = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| (*s).to_owned()));
+        Err(LerobotReadError::Decoder { path: path.to_path_buf(), message: message.unwrap_or_else(|| "a panic without a message".into()) })
+    })
+}
+
+fn read_columns(path: &Path) -> Result<LeRobotColumns, LerobotReadError> {
     let err = |reason: String| LerobotReadError::Column { path: path.to_path_buf(), reason };
     let reader = open_parquet(path)?;
     let metadata = reader.metadata().file_metadata();
@@ -269,14 +280,16 @@ pub fn read_lerobot_columns(path: impl AsRef<Path>) -> Result<LeRobotColumns, Le
                     }
                     for (k, v) in list.elements().iter().enumerate() {
                         match v {
-                            Field::Float(v) => values.push(*v),
+                            Field::Float(v) if v.is_finite() => values.push(*v),
+                            Field::Float(v) => return Err(bad(&format!("value {k} is {v}, not a finite number"))),
                             other => return Err(bad(&format!("value {k} is {other}, not a float32"))),
                         }
                     }
                 }
-                (Some(ColumnKind::Float), Field::Float(v)) => {
+                (Some(ColumnKind::Float), Field::Float(v)) if v.is_finite() => {
                     out.float32.entry(name.clone()).or_insert((1, Vec::new())).1.push(*v)
                 }
+                (Some(ColumnKind::Float), Field::Float(v)) => return Err(bad(&format!("{v} is not a finite number"))),
                 (Some(ColumnKind::Int64), Field::Long(v)) => out.int64.entry(name.clone()).or_default().push(*v),
                 (_, other) => return Err(bad(other)),
             }

@@ -696,3 +696,33 @@ fn pyarrow_reads_the_written_dataset_like_lerobot() {
     eprintln!("{}", stdout.trim());
     assert!(stdout.contains("all checks passed"), "{stdout}");
 }
+
+/// Issue 20 (found by wbwam-fuzz): NaN and infinities in a float32 column written by another tool
+/// (the writer here refuses them) are errors naming the file, the row, the column and the value;
+/// before, they were returned bit for bit.
+#[test]
+fn non_finite_floats_are_errors_naming_row_and_column() {
+    use parquet::data_type::FloatType;
+    use parquet::file::writer::SerializedFileWriter;
+    use std::sync::Arc;
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, values: &[f32]| -> PathBuf {
+        let path = dir.path().join(name);
+        let schema = Arc::new(parquet::schema::parser::parse_message_type("message schema { REQUIRED FLOAT timestamp; }").unwrap());
+        let mut w = SerializedFileWriter::new(fs::File::create(&path).unwrap(), schema, Default::default()).unwrap();
+        let mut group = w.next_row_group().unwrap();
+        let mut column = group.next_column().unwrap().unwrap();
+        column.typed::<FloatType>().write_batch(values, None, None).unwrap();
+        column.close().unwrap();
+        group.close().unwrap();
+        w.close().unwrap();
+        path
+    };
+    let good = write("good.parquet", &[0.0, 1.0 / 30.0]);
+    assert_eq!(read_lerobot_columns(&good).unwrap().float32["timestamp"].1, [0.0, 1.0 / 30.0]);
+    for (value, shown) in [(f32::NAN, "NaN"), (f32::INFINITY, "inf"), (f32::NEG_INFINITY, "-inf")] {
+        let path = write("bad.parquet", &[0.0, value]);
+        let msg = read_lerobot_columns(&path).unwrap_err().to_string();
+        assert!(msg.contains("bad.parquet: row 1, column `timestamp`") && msg.contains(&format!("{shown} is not a finite number")), "{msg}");
+    }
+}

@@ -13,10 +13,8 @@
 
 use std::path::{Path, PathBuf};
 
+pub use crate::motion::FRAME_TIME_RANGE_S;
 use crate::rotation::{add, Axis, EulerOrder, Quat, Vec3};
-
-/// Frame times a file may state, seconds (10 kHz to 0.1 Hz); anything else is a typo or a lie.
-pub const FRAME_TIME_RANGE_S: (f64, f64) = (1e-4, 10.0);
 /// Largest rotation channel value accepted, degrees (a few thousand turns: unwrapped Euler angles
 /// of long clips stay far below it).
 pub const MAX_ROTATION_DEG: f64 = 1e4;

@@ -9,6 +9,17 @@ use crate::skeleton::{rest_offsets, NUM_SKELETON_JOINTS, PARENTS, POSE_DIM};
 /// Frame rate of the motion space.
 pub const CANONICAL_FPS: f64 = 30.0;
 
+/// Frame times a file may state, seconds (10 kHz to 0.1 Hz); anything else is a typo or a lie.
+/// Every reader checks its frame rate against it (resampling to [`CANONICAL_FPS`] then grows a
+/// clip at most 300-fold).
+pub const FRAME_TIME_RANGE_S: (f64, f64) = (1e-4, 10.0);
+
+/// Whether `fps` frames per second is a frame rate a file may state ([`FRAME_TIME_RANGE_S`]).
+pub fn fps_is_plausible(fps: f64) -> bool {
+    let (lo, hi) = FRAME_TIME_RANGE_S;
+    (1.0 / hi..=1.0 / lo).contains(&fps)
+}
+
 /// A motion in the unified space.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CanonicalMotion {

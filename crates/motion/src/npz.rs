@@ -171,6 +171,7 @@ impl NpzReader {
         }
         let at = At { path: &self.path, array: name };
         let bytes = member_bytes(&mut self.archive, at, self.archive_bytes)?;
+        at.check_header_length(&bytes)?;
         let npy = NpyFile::new(bytes.as_slice()).map_err(|e| at.malformed(e.to_string()))?;
         let shape = at.shape_of(npy.shape())?;
         at.check_fits(&shape, &npy.dtype(), bytes.len())?;
@@ -277,12 +278,31 @@ impl At<'_> {
         npy.into_vec::<T>().map_err(|e| self.malformed(e.to_string()))
     }
 
+    /// The npy header's length field must fit in the member: npyz 0.8 allocates what it says
+    /// (a 12-byte member of version 2 once asked for 4 GiB). The preamble is the magic
+    /// `\x93NUMPY`, two version bytes, then the length as u16 (version 1) or u32 (2 and 3), little
+    /// endian; a member too short for it is left to npyz's own error.
+    fn check_header_length(self, bytes: &[u8]) -> Result<(), NpzError> {
+        let (claimed, preamble) = match bytes {
+            [_, _, _, _, _, _, 1, _, a, b, ..] => (u64::from(u16::from_le_bytes([*a, *b])), 10),
+            [_, _, _, _, _, _, 2 | 3, _, a, b, c, d, ..] => (u64::from(u32::from_le_bytes([*a, *b, *c, *d])), 12),
+            _ => return Ok(()),
+        };
+        let holds = bytes.len().saturating_sub(preamble) as u64;
+        if claimed > holds {
+            return Err(self.malformed(format!("the npy header length field says {claimed} bytes, the member holds {holds} after the preamble")));
+        }
+        Ok(())
+    }
+
     /// The shape's element count times the dtype's item size must fit in the member's `present`
     /// bytes (header included, so a lie by less than the header is caught by the short read).
     fn check_fits(self, shape: &[usize], dtype: &DType, present: usize) -> Result<(), NpzError> {
         let count = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
         let item = match dtype {
-            DType::Plain(ts) => ts.num_bytes().unwrap_or(1),
+            // An item of zero bytes (`<U0`, `|S0`) still costs a value to build: count it as one,
+            // so that (2^63 - 1,) empty strings are refused, not built until memory runs out.
+            DType::Plain(ts) => ts.num_bytes().unwrap_or(1).max(1),
             // Records and sub-arrays are refused later by dtype; one byte each is a safe lower bound.
             _ => 1,
         };
@@ -439,21 +459,31 @@ pub fn read_canonical_npz(path: impl AsRef<Path>) -> Result<(CanonicalMotion, St
         if a.shape != [t, 3] {
             return Err(r.at(name).shape(&format!("(T, 3) with T = {t} from poses"), a.shape));
         }
-        Ok(a.data.iter().map(|&v| v as f32).collect())
+        narrow_finite(r.at(name), &a.data, 3)
     };
     let root_orient = per_frame_3("root_orient")?;
     let trans = per_frame_3("trans")?;
     let fps = r.read_scalar_f64("fps")?;
-    if !(fps.is_finite() && fps > 0.0) {
-        return Err(r.at("fps").malformed(format!("frame rate {fps} is not a positive number")));
+    if !crate::motion::fps_is_plausible(fps) {
+        return Err(r.at("fps").malformed(format!("frame rate {fps} is outside 0.1..10000 fps")));
     }
     let (names, _) = r.read_strings("joint_names")?;
     if names.iter().map(String::as_str).ne(skeleton::JOINT_NAMES) {
         return Err(r.at("joint_names").malformed(format!("{names:?} is not the canonical joint order")));
     }
     let source_rig = r.read_string("source_rig")?;
-    let poses = poses.data.iter().map(|&v| v as f32).collect();
+    let poses = narrow_finite(r.at("poses"), &poses.data, POSE_DIM)?;
     Ok((CanonicalMotion { fps, poses, root_orient, trans }, source_rig))
+}
+
+/// `values` (rows of `width`) as f32, every one finite after the narrowing: a float64 1e308 is a
+/// finite f64 but an infinite f32, and no canonical motion holds a non-finite number.
+fn narrow_finite(at: At<'_>, values: &[f64], width: usize) -> Result<Vec<f32>, NpzError> {
+    let narrowed: Vec<f32> = values.iter().map(|&v| v as f32).collect();
+    match narrowed.iter().position(|v| !v.is_finite()) {
+        None => Ok(narrowed),
+        Some(i) => Err(at.malformed(format!("frame {}, column {}: value {:?} is not a finite f32", i / width, i % width, values[i]))),
+    }
 }
 
 #[cfg(test)]
@@ -667,6 +697,55 @@ mod tests {
         raw_npz(&overflow, &[("poses", raw_npy(dict, &data))], true);
         let msg = NpzReader::open(&overflow).unwrap().read_f64("poses").unwrap_err().to_string();
         assert!(msg.contains("more than 2^64"), "{msg}");
+    }
+
+    /// Issue 20 (found by wbwam-fuzz): a version-2 header length field larger than the member is an
+    /// error before npyz allocates it (it asked 4 GiB); a `<U0` array of 2^63 - 1 empty strings is
+    /// refused by the size check instead of being built until memory runs out.
+    #[test]
+    fn header_length_and_zero_size_items_are_checked() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut v2 = b"\x93NUMPY\x02\x00".to_vec();
+        v2.extend(0x7263_7365u32.to_le_bytes());
+        let lie = dir.path().join("header.npz");
+        raw_npz(&lie, &[("joint_names", v2)], false);
+        let msg = NpzReader::open(&lie).unwrap().read_strings("joint_names").unwrap_err().to_string();
+        assert!(msg.contains("header.npz") && msg.contains("header length field says 1919120229 bytes"), "{msg}");
+
+        let empty = dir.path().join("u0.npz");
+        let dict = "{'descr': '<U0', 'fortran_order': False, 'shape': (9223372036854775807,), }";
+        raw_npz(&empty, &[("joint_names", raw_npy(dict, &[]))], false);
+        let msg = NpzReader::open(&empty).unwrap().read_strings("joint_names").unwrap_err().to_string();
+        assert!(msg.contains("needs 9223372036854775807 bytes"), "{msg}");
+    }
+
+    /// Issue 20 (found by wbwam-fuzz): a float64 canonical file whose values overflow f32 is refused
+    /// naming the array, frame and column, never narrowed to infinity; so is an absurd frame rate.
+    #[test]
+    fn canonical_values_must_stay_finite_as_f32() {
+        let dir = tempfile::tempdir().unwrap();
+        let names: Vec<&str> = skeleton::JOINT_NAMES.to_vec();
+        let nd = unicode_descr(&names);
+        let write = |path: &Path, trans_z: f64, fps: f64| {
+            let poses = vec![0.1; 2 * POSE_DIM];
+            let trans = [0.0, 0.9, 0.0, 0.0, 0.9, trans_z];
+            write_raw(
+                path,
+                &[("poses", "<f8", &[2, 63], &poses), ("root_orient", "<f8", &[2, 3], &[0.0; 6]), ("trans", "<f8", &[2, 3], &trans), ("fps", "<f8", &[], &[fps])],
+                &[("joint_names", &nd, &[22], &names), ("source_rig", "<U3", &[], &["cmu"])],
+            );
+        };
+        let good = dir.path().join("good.npz");
+        write(&good, 1.0, 30.0);
+        assert_eq!(read_canonical_npz(&good).unwrap().0.trans[5], 1.0);
+        let big = dir.path().join("big.npz");
+        write(&big, 1e308, 30.0);
+        let msg = read_canonical_npz(&big).unwrap_err().to_string();
+        assert!(msg.contains("big.npz") && msg.contains("`trans`") && msg.contains("frame 1, column 2: value 1e308"), "{msg}");
+        let slow = dir.path().join("slow.npz");
+        write(&slow, 1.0, 4.7e-10);
+        let msg = read_canonical_npz(&slow).unwrap_err().to_string();
+        assert!(msg.contains("`fps`") && msg.contains("outside 0.1..10000 fps"), "{msg}");
     }
 
     /// Issue 20: a deflated member that inflates past 48 MiB plus the archive's size is refused at

@@ -154,8 +154,8 @@ pub enum SmplError {
         /// The file.
         path: PathBuf,
     },
-    /// The frame rate is zero, negative or not finite.
-    #[error("{}: frame rate {fps} (from {origin}) is not a positive number", .path.display())]
+    /// The frame rate is outside 0.1 to 10,000 fps ([`crate::motion::FRAME_TIME_RANGE_S`]), or not a number.
+    #[error("{}: frame rate {fps} (from {origin}) is outside 0.1..10000 fps", .path.display())]
     BadFps {
         /// The file.
         path: PathBuf,
@@ -359,14 +359,14 @@ fn same_frames(path: &Path, a: &Rows, b: &Rows) -> Result<(), SmplError> {
     })
 }
 
-/// The configured frame rate, else the file's; validated positive and finite.
+/// The configured frame rate, else the file's; validated against [`crate::motion::FRAME_TIME_RANGE_S`].
 fn frame_rate(r: &mut NpzReader, options: &SmplOptions) -> Result<f64, SmplError> {
     let (fps, origin) = match (options.fps, first_present(r, &FPS_KEYS)) {
         (Some(fps), _) => (fps, "options".to_owned()),
         (None, Some(name)) => (r.read_scalar_f64(name)?, name.to_owned()),
         (None, None) => return Err(SmplError::NoFps { path: r.path().to_path_buf() }),
     };
-    if fps.is_finite() && fps > 0.0 {
+    if crate::motion::fps_is_plausible(fps) {
         Ok(fps)
     } else {
         Err(SmplError::BadFps { path: r.path().to_path_buf(), fps, origin })
@@ -618,8 +618,12 @@ mod tests {
         let err = read_smpl_npz(&path, &SmplOptions::default()).unwrap_err();
         assert!(matches!(err, SmplError::NoFps { .. }), "{err}");
         assert!(err.to_string().contains("nofps.npz"), "{err}");
-        let err = read_smpl_npz(&path, &SmplOptions { fps: Some(0.0), up: None }).unwrap_err();
-        assert!(matches!(err, SmplError::BadFps { .. }), "{err}");
+        // Zero, and a rate that is positive but absurd (the fuzzer's 4.7e-10 fps asked 113 TB to resample).
+        for fps in [0.0, 4.7e-10, 0.09, 1.1e4, f64::NAN] {
+            let err = read_smpl_npz(&path, &SmplOptions { fps: Some(fps), up: None }).unwrap_err();
+            assert!(matches!(err, SmplError::BadFps { .. }), "{fps}: {err}");
+        }
+        assert!(read_smpl_npz(&path, &SmplOptions { fps: Some(0.1), up: None }).is_ok());
         assert!(read_smpl_npz(&path, &SmplOptions { fps: Some(30.0), up: None }).is_ok());
     }
 

@@ -212,6 +212,18 @@ pub enum PolicyError {
         expected: [usize; 2],
     },
 
+    /// A state, history or action value that is NaN or infinite (or a float64 beyond the f32 range):
+    /// no policy input or output holds one.
+    #[error("{key}: element {index} is {value}, not a finite float32")]
+    NonFinite {
+        /// The key of the array.
+        key: String,
+        /// The element's index in C order.
+        index: usize,
+        /// The value, as decoded (float64 as sent).
+        value: f64,
+    },
+
     /// An observation field (on the server side of the wire) of the wrong dtype, shape or kind.
     #[error("{key}: {reason}")]
     ObservationField {

@@ -107,7 +107,7 @@ pub fn decode_observation(bytes: &[u8], keys: &WireKeys) -> Result<Observation, 
     let state = array(&keys.state)?
         .ok_or_else(|| PolicyError::MissingKey { key: keys.state.clone(), present: key_names(entries) })?;
     let state = match (state.shape(), state.to_f32()) {
-        (&[_], Some(values)) => values,
+        (&[_], Some(values)) => finite(&keys.state, &state, values)?,
         (shape, _) => {
             let reason = format!("dtype {:?}, shape {shape:?}; expected float32 or float64 (n,)", state.dtype());
             return Err(field(&keys.state, reason));
@@ -134,6 +134,7 @@ fn history_rows(key: &str, array: &NdArray, dim: usize) -> Result<Vec<Vec<f32>>,
     if array.shape() != expected {
         return Err(PolicyError::HistoryShape { found: format!("shape {:?}", array.shape()), expected });
     }
+    let values = finite(key, array, values)?;
     // Rows by index: `chunks_exact` would refuse the (HISTORY, 0) history of an empty state.
     Ok((0..HISTORY).map(|i| values[i * dim..(i + 1) * dim].to_vec()).collect())
 }
@@ -170,7 +171,19 @@ pub fn decode_actions(bytes: &[u8], actions_key: &str) -> Result<ActionChunk, Po
     let values = array
         .to_f32()
         .ok_or_else(|| PolicyError::ActionDtype { key: actions_key.into(), dtype: array.dtype().into() })?;
-    ActionChunk::new(horizon, dim, values)
+    ActionChunk::new(horizon, dim, finite(actions_key, &array, values)?)
+}
+
+/// `values` (the f32 elements of `array`) if every one is finite: NaN, the infinities and a float64
+/// that overflows f32 are refused where they enter, naming the key, the element and the value sent.
+fn finite(key: &str, array: &NdArray, values: Vec<f32>) -> Result<Vec<f32>, PolicyError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(values),
+        Some(index) => {
+            let value = array.to_f64().map_or(f64::from(values[index]), |sent| sent[index]);
+            Err(PolicyError::NonFinite { key: key.into(), index, value })
+        }
+    }
 }
 
 /// The metadata message: a map, converted to JSON values by `msgpack_numpy::to_json`.
@@ -350,6 +363,33 @@ mod tests {
         };
         let err = encode_observation(&obs, &WireKeys::default()).expect_err("47 bytes is not 4x4x3");
         assert!(matches!(err, PolicyError::ImageSize { width: 4, height: 4, len: 47 }), "{err}");
+    }
+
+    /// Issue 20 (found by wbwam-fuzz): NaN, infinities and a float64 beyond the f32 range in the
+    /// state, the history or the actions are errors naming the key, the element and the value sent.
+    #[test]
+    fn non_finite_states_histories_and_actions_are_refused() {
+        let err = decode_actions(&actions(NdArray::from_f64(vec![1, 2], &[0.0, 1e308]).expect("f64")), "actions").unwrap_err();
+        assert!(matches!(err, PolicyError::NonFinite { index: 1, value, .. } if value == 1e308), "{err}");
+        let err = decode_actions(&actions(NdArray::from_f32(vec![2, 1], &[f32::NAN, 0.0]).expect("f32")), "actions").unwrap_err();
+        assert!(err.to_string().starts_with("actions: element 0 is NaN"), "{err}");
+
+        let keys = WireKeys::default();
+        let key = keys.state_history.clone().expect("a history key");
+        let request = |state: &[f32], history: &[f32]| {
+            pack(&Value::Map(vec![
+                (Value::from(keys.state.as_str()), encode_ndarray(NdArray::from_f32(vec![state.len()], state).expect("f32"))),
+                (Value::from(key.as_str()), encode_ndarray(NdArray::from_f32(vec![HISTORY, 1], history).expect("f32"))),
+                (Value::from(keys.prompt.as_str()), Value::from("")),
+            ]))
+        };
+        let mut rows = vec![0.5; HISTORY];
+        assert!(decode_observation(&request(&[0.5], &rows), &keys).is_ok());
+        let err = decode_observation(&request(&[f32::INFINITY], &rows), &keys).unwrap_err();
+        assert!(matches!(&err, PolicyError::NonFinite { key, index: 0, .. } if *key == keys.state), "{err}");
+        rows[3] = f32::NAN;
+        let err = decode_observation(&request(&[0.5], &rows), &keys).unwrap_err();
+        assert!(matches!(&err, PolicyError::NonFinite { key: k, index: 3, .. } if *k == key), "{err}");
     }
 
     #[test]

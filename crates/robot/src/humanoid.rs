@@ -166,14 +166,14 @@ impl JointStateMotion {
         &self.dof_pos[t * d..(t + 1) * d]
     }
 
-    /// Checks that the arrays agree: positive finite fps, `dof_pos` a whole number of rows, root
+    /// Checks that the arrays agree: a plausible fps ([`wbwam_motion::motion::fps_is_plausible`]), `dof_pos` a whole number of rows, root
     /// arrays both present or both absent with one entry per frame, joint names unique; and that
     /// every joint value is within +-[`MAX_JOINT_VALUE`] and every root coordinate within
     /// +-[`MAX_ROOT_POSITION`] (the error names the frame, the joint or axis and the value).
     pub fn validate(&self) -> Result<(), HumanoidError> {
         let invalid = |reason: String| Err(HumanoidError::Invalid { path: self.source.clone(), reason });
-        if !(self.fps.is_finite() && self.fps > 0.0) {
-            return invalid(format!("frame rate {} is not a positive number", self.fps));
+        if !wbwam_motion::motion::fps_is_plausible(self.fps) {
+            return invalid(format!("frame rate {} is outside 0.1..10000 fps", self.fps));
         }
         let d = self.dof();
         if d == 0 && !self.dof_pos.is_empty() {

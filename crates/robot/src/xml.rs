@@ -42,12 +42,17 @@ pub(crate) fn elements<'a, 'i>(node: Node<'a, 'i>) -> impl Iterator<Item = Node<
     node.children().filter(|c| c.is_element())
 }
 
+/// Deepest element nesting accepted. The MJCF loader walks bodies recursively (a robot's tree is
+/// 10 to 20 deep): 5,000 nested bodies overflowed the main thread's 8 MiB stack (found by wbwam-fuzz).
+pub(crate) const MAX_DEPTH: usize = 256;
+
 /// Parses XML text (DTDs allowed: some URDF exporters write one); malformed text is
 /// [`ModelError::Xml`] with the line roxmltree reports, except that a file ending early (which
-/// roxmltree places at 1:1) is reported at its last line.
+/// roxmltree places at 1:1) is reported at its last line. Elements nested deeper than
+/// [`MAX_DEPTH`] are an error at the line of the first one too deep.
 pub(crate) fn parse_xml<'i>(text: &'i str, path: &Path) -> Result<Document<'i>, ModelError> {
     let options = roxmltree::ParsingOptions { allow_dtd: true, ..Default::default() };
-    Document::parse_with_options(text, options).map_err(|e| {
+    let doc = Document::parse_with_options(text, options).map_err(|e| {
         let (line, message) = match e {
             roxmltree::Error::UnclosedRootNode | roxmltree::Error::UnexpectedEndOfStream => {
                 let last = u32::try_from(text.lines().count()).unwrap_or(u32::MAX).max(1);
@@ -56,7 +61,18 @@ pub(crate) fn parse_xml<'i>(text: &'i str, path: &Path) -> Result<Document<'i>, 
             _ => (e.pos().row, e.to_string()),
         };
         ModelError::Xml { path: path.to_path_buf(), line, message }
-    })
+    })?;
+    // Node ids follow document order, a parent's before its children's: one pass gives every depth.
+    let mut depth = vec![0usize; doc.descendants().count()];
+    for n in doc.root().descendants().skip(1) {
+        let id = n.id().get() as usize;
+        depth[id] = n.parent().map_or(0, |p| depth[p.id().get() as usize]) + usize::from(n.is_element());
+        if depth[id] > MAX_DEPTH {
+            let line = doc.text_pos_at(n.range().start).row;
+            return Err(ModelError::Xml { path: path.to_path_buf(), line, message: format!("elements nested deeper than {MAX_DEPTH} levels") });
+        }
+    }
+    Ok(doc)
 }
 
 /// A parsed document and the path its errors name.

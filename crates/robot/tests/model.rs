@@ -502,6 +502,28 @@ fn not_xml_is_an_xml_error() {
     assert!(matches!(err, ModelError::Xml { .. }));
 }
 
+/// Issue 20 (found by wbwam-fuzz): 5,000 nested bodies overflowed the stack in the recursive body
+/// walk (an abort); nesting beyond 256 elements is an error at the line of the first one too deep,
+/// and a deep but plausible tree still loads.
+#[test]
+fn nesting_beyond_the_depth_limit_is_an_xml_error() {
+    let nested = |bodies: usize| {
+        let mut text = String::from("<mujoco>\n<worldbody>\n");
+        for k in 0..bodies {
+            text.push_str(&format!("<body name=\"b{k}\"><joint name=\"j{k}\"/>\n"));
+        }
+        text.push_str(&"</body>".repeat(bodies));
+        text.push_str("\n</worldbody>\n</mujoco>\n");
+        text
+    };
+    let (_path, model, _dir) = load_text("deep.xml", &nested(200));
+    assert_eq!(model.unwrap().joints.len(), 200);
+    // <mujoco> is level 1 on line 1, <worldbody> level 2 on line 2, body k level k + 3 on line k + 3
+    // and its joint level k + 4: the first at level 257 is the joint of body 253, on line 256.
+    let err = expect_error("deep.xml", &nested(5000), 256, &["nested deeper than 256 levels"]);
+    assert!(matches!(err, ModelError::Xml { .. }));
+}
+
 #[test]
 fn truncated_file_is_an_xml_error() {
     let full = std::fs::read_to_string(vendored("g1_mocap_29dof.gmr.xml")).unwrap();

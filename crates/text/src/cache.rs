@@ -540,7 +540,7 @@ mod tests {
 
         // The corpus still opens and verifies with the cache folder inside it.
         let corpus = Corpus::open(&dir).unwrap();
-        corpus.verify_checksums().unwrap();
+        corpus.verify().unwrap();
         assert_eq!(c.corpus_index_sha256(), crate::fetch::sha256_file(&dir.join(CORPUS_INDEX_FILE)).unwrap());
 
         // A second run replaces the cache; the open one keeps reading its map; nothing is left over.

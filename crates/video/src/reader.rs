@@ -1,10 +1,12 @@
 //! Decoding an H.264 MP4 back to RGB with OpenH264, for checks and tests.
 
+use std::cell::Cell;
 use std::fs::File;
-use std::io::BufReader;
+use std::io::{self, BufReader, Read, Seek, SeekFrom};
 use std::path::Path;
+use std::rc::Rc;
 
-use mp4::{MediaType, Mp4Reader};
+use mp4::{MediaType, Mp4Reader, Mp4Track};
 use openh264::decoder::{DecodedYUV, Decoder, DecoderConfig};
 use openh264::formats::YUVSource;
 use openh264::OpenH264API;
@@ -40,7 +42,13 @@ pub fn read_mp4_rgb(path: &Path) -> Result<DecodedVideo, VideoError> {
         .metadata()
         .map_err(|source| VideoError::Io { path: path.to_path_buf(), op: "stat".into(), source })?
         .len();
-    let mut mp4 = Mp4Reader::read_header(BufReader::new(file), size).map_err(|e| mp4_error(path, &e))?;
+    let forward_only = Rc::new(Cell::new(true));
+    let reader = ForwardOnly { inner: BufReader::new(file), forward_only: Rc::clone(&forward_only) };
+    let mut mp4 = Mp4Reader::read_header(reader, size).map_err(|e| mp4_error(path, &e))?;
+    forward_only.set(false);
+    if !mp4.moofs.is_empty() {
+        return Err(malformed("fragmented MP4 (moof boxes) is not supported".into()));
+    }
 
     let track = mp4
         .tracks()
@@ -70,9 +78,10 @@ pub fn read_mp4_rgb(path: &Path) -> Result<DecodedVideo, VideoError> {
         param_sets.extend_from_slice(&[0, 0, 0, 1]);
         param_sets.extend_from_slice(&nal.bytes);
     }
-    if timescale == 0 || width == 0 || height == 0 {
-        return Err(malformed(format!("track has timescale {timescale}, size {width}x{height}")));
+    if timescale == 0 || width == 0 || height == 0 || sample_count == 0 {
+        return Err(malformed(format!("track has timescale {timescale}, size {width}x{height}, {sample_count} samples")));
     }
+    check_sample_tables(track, sample_count, size).map_err(malformed)?;
 
     let mut decoder = Decoder::with_api_config(OpenH264API::from_source(), DecoderConfig::new())
         .map_err(|e| decoder_err(e.to_string()))?;
@@ -125,6 +134,75 @@ pub fn read_mp4_rgb(path: &Path) -> Result<DecodedVideo, VideoError> {
         return Err(decoder_err(format!("{} samples but {} decoded pictures", timestamps_s.len(), frames.len())));
     }
     Ok(DecodedVideo { width, height, fps, frames, timestamps_s })
+}
+
+/// A reader that refuses to seek backwards while `forward_only` is set. mp4 0.14 skips a box by
+/// seeking to its start plus its size, so a box of size 0 to 7 inside another seeks back into
+/// itself and `Mp4Reader::read_header` loops forever (found by wbwam-fuzz). No box of a
+/// well-formed file ends before reading has got there, so while the header is parsed every seek
+/// goes forward; sample reads (after the header) seek anywhere.
+struct ForwardOnly<R> {
+    inner: R,
+    forward_only: Rc<Cell<bool>>,
+}
+
+impl<R: Read> Read for ForwardOnly<R> {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        self.inner.read(buf)
+    }
+}
+
+impl<R: Seek> Seek for ForwardOnly<R> {
+    fn seek(&mut self, to: SeekFrom) -> io::Result<u64> {
+        if self.forward_only.get() {
+            let here = self.inner.stream_position()?;
+            let target = match to {
+                SeekFrom::Start(p) => Some(p),
+                SeekFrom::Current(d) => here.checked_add_signed(d),
+                SeekFrom::End(_) => None,
+            };
+            if target.is_some_and(|t| t < here) {
+                let message = format!("a box ends at byte {}, before byte {here} where reading had got to (a box size smaller than its header)", target.unwrap_or(0));
+                return Err(io::Error::new(io::ErrorKind::InvalidData, message));
+            }
+        }
+        self.inner.seek(to)
+    }
+}
+
+/// The sample tables of `track` must cover every one of its `samples` and no sample may be larger
+/// than the file (`bytes`): mp4 0.14 allocates a sample's stated size before reading it, divides
+/// by `samples_per_chunk`, and unwraps a missing `stts` entry (found by wbwam-fuzz).
+fn check_sample_tables(track: &Mp4Track, samples: u32, bytes: u64) -> Result<(), String> {
+    let stbl = &track.trak.mdia.minf.stbl;
+    fn covered(mut counts: impl Iterator<Item = u32>) -> Option<u32> {
+        counts.try_fold(0u32, |n, c| n.checked_add(c))
+    }
+    let stts = covered(stbl.stts.entries.iter().map(|e| e.sample_count));
+    if !stts.is_some_and(|n| n >= samples) {
+        return Err(format!("stts times {stts:?} of the track's {samples} samples"));
+    }
+    if let Some(ctts) = &stbl.ctts {
+        let n = covered(ctts.entries.iter().map(|e| e.sample_count));
+        if !n.is_some_and(|n| n >= samples) {
+            return Err(format!("ctts offsets {n:?} of the track's {samples} samples"));
+        }
+    }
+    if samples > 0 && stbl.stsc.entries.is_empty() {
+        return Err("stsc has no entries".into());
+    }
+    if let Some(e) = stbl.stsc.entries.iter().find(|e| e.first_chunk == 0 || e.samples_per_chunk == 0) {
+        return Err(format!("stsc entry with first chunk {} and {} samples per chunk", e.first_chunk, e.samples_per_chunk));
+    }
+    let stsz = &stbl.stsz;
+    if stsz.sample_size == 0 && stsz.sample_sizes.len() < samples as usize {
+        return Err(format!("stsz sizes {} of the track's {samples} samples", stsz.sample_sizes.len()));
+    }
+    let largest = stsz.sample_sizes.iter().copied().max().unwrap_or(0).max(stsz.sample_size);
+    if u64::from(largest) > bytes {
+        return Err(format!("stsz says a sample of {largest} bytes, the file holds {bytes}"));
+    }
+    Ok(())
 }
 
 /// Appends the NAL units of an MP4 sample (each prefixed by a `length_size`-byte big-endian length) to

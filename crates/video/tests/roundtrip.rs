@@ -196,3 +196,43 @@ fn identical_input_gives_identical_bytes() {
     write_video(&b, CONFIG, &src);
     assert!(std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(), "encoder output is not deterministic");
 }
+
+/// A 64x64 video of two frames and its bytes, with the offset of box `name`'s size field.
+fn video_with_box(dir: &Path, name: &[u8; 4]) -> (std::path::PathBuf, Vec<u8>, usize) {
+    let config = VideoConfig { width: 64, height: 64, fps: 30 };
+    let path = dir.join("v.mp4");
+    write_video(&path, config, &[common::frame(0, 64, 64), common::frame(1, 64, 64)]);
+    let bytes = std::fs::read(&path).unwrap();
+    let at = bytes.windows(4).position(|w| w == name).expect("box present") - 4;
+    (path, bytes, at)
+}
+
+/// Issue 20 (found by wbwam-fuzz): a box of size 0 inside `moov` made mp4 0.14 seek back into
+/// itself forever; it is an error naming the file. Run on a thread so a regression fails the
+/// test instead of hanging it.
+#[test]
+fn a_box_smaller_than_its_header_is_an_error_not_a_hang() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, mut bytes, at) = video_with_box(dir.path(), b"mvhd");
+    bytes[at..at + 4].copy_from_slice(&0u32.to_be_bytes());
+    std::fs::write(&path, &bytes).unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let p = path.clone();
+    std::thread::spawn(move || tx.send(read_mp4_rgb(&p).map(|_| ()).map_err(|e| e.to_string())));
+    let result = rx.recv_timeout(std::time::Duration::from_secs(20)).expect("read_mp4_rgb returned within 20 s");
+    let msg = result.unwrap_err();
+    assert!(msg.contains("v.mp4") && msg.contains("smaller than its header"), "{msg}");
+}
+
+/// Issue 20 (found by wbwam-fuzz): an `stts` table that times none of the samples made mp4 0.14
+/// panic (track.rs:553) when the first sample was read; it is an error naming the table.
+#[test]
+fn sample_tables_must_cover_every_sample() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, mut bytes, at) = video_with_box(dir.path(), b"stts");
+    // size, "stts", version and flags, then the entry count.
+    bytes[at + 12..at + 16].copy_from_slice(&0u32.to_be_bytes());
+    std::fs::write(&path, &bytes).unwrap();
+    let msg = read_mp4_rgb(&path).unwrap_err().to_string();
+    assert!(msg.contains("v.mp4") && msg.contains("stts times Some(0) of the track's 2 samples"), "{msg}");
+}

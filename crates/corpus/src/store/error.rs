@@ -104,6 +104,21 @@ pub enum StoreError {
         /// Digest in info.json.
         expected: String,
     },
+    /// A shard holds a NaN or an infinity (its checksum may well match: the digest says the file
+    /// is the one written, not that what was written is a motion).
+    #[error("{path}: tensor {tensor} row {row} column {column} holds {value}, not a finite number")]
+    ShardNonFinite {
+        /// The shard.
+        path: PathBuf,
+        /// `poses`, `root_orient` or `trans`.
+        tensor: &'static str,
+        /// Row (frame) within the shard.
+        row: usize,
+        /// Column within the row.
+        column: usize,
+        /// The value.
+        value: f32,
+    },
     /// Two records share an id.
     #[error("duplicate sequence id {id:?}")]
     DuplicateId {

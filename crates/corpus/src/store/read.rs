@@ -125,7 +125,9 @@ impl Corpus {
 
         let shards = info.shards.iter().map(|s| map_shard(&dir.join(&s.file), s)).collect::<Result<Vec<_>, _>>()?;
         for (i, e) in entries.iter().enumerate() {
-            let ok = e.fps == CANONICAL_FPS && shards.get(e.shard).is_some_and(|s| e.offset + e.frames <= s.frames);
+            // `checked_add`: an offset near 2^64 must not wrap past the bounds check.
+            let ok = e.fps == CANONICAL_FPS
+                && shards.get(e.shard).is_some_and(|s| e.offset.checked_add(e.frames).is_some_and(|end| end <= s.frames));
             if !ok {
                 return Err(invalid(
                     &index_path,
@@ -227,12 +229,23 @@ impl Corpus {
         (0..self.entries.len()).filter(|&i| self.entries[i].split == split).collect()
     }
 
-    /// Recompute every shard's SHA-256 and compare with `meta/info.json` (reads all frames).
-    pub fn verify_checksums(&self) -> Result<(), StoreError> {
+    /// Recompute every shard's SHA-256 and compare with `meta/info.json`, and check that every value
+    /// is finite (reads all frames once). [`Corpus::open`] maps the shards without reading them;
+    /// training calls this before its first step, so a shard edited or written by another tool
+    /// cannot feed NaN to the model.
+    pub fn verify(&self) -> Result<(), StoreError> {
         for (s, m) in self.info.shards.iter().zip(&self.shards) {
+            let path = self.dir.join(&s.file);
             let found = sha256_hex(&m.map);
             if found != s.sha256 {
-                return Err(StoreError::Checksum { path: self.dir.join(&s.file), found, expected: s.sha256.clone() });
+                return Err(StoreError::Checksum { path, found, expected: s.sha256.clone() });
+            }
+            for (tensor, loc) in [("poses", &m.poses), ("root_orient", &m.root_orient), ("trans", &m.trans)] {
+                let values = m.rows(loc, 0, m.frames);
+                if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                    let (row, column) = (i / loc.width, i % loc.width);
+                    return Err(StoreError::ShardNonFinite { path, tensor, row, column, value: values[i] });
+                }
             }
         }
         Ok(())
@@ -330,7 +343,7 @@ mod tests {
             assert_eq!(s.frames, rows);
             assert!(s.frames <= 300 || s.sequences == 1);
         }
-        c.verify_checksums().unwrap();
+        c.verify().unwrap();
         // Subsets and split indices agree with the index rows.
         let train = c.split_indices(Split::Train);
         assert_eq!(c.subset(100), train);
@@ -359,11 +372,44 @@ mod tests {
         bytes[last] ^= 1;
         fs::write(&shard, &bytes).unwrap();
         let c = Corpus::open(&dir).unwrap();
-        assert!(matches!(c.verify_checksums(), Err(StoreError::Checksum { .. })));
+        assert!(matches!(c.verify(), Err(StoreError::Checksum { .. })));
         drop(c);
         bytes.push(0);
         fs::write(&shard, &bytes).unwrap();
         assert!(matches!(Corpus::open(&dir), Err(StoreError::Invalid { .. })));
+    }
+
+    /// Issue 20 (found by wbwam-fuzz): a shard holding an infinity, its bytes and checksum updated
+    /// in info.json, opens (open reads no frames) but `verify` names the tensor, row, column and
+    /// value; an index offset near 2^64 is refused at open instead of wrapping past the bounds check.
+    #[test]
+    fn verify_finds_non_finite_values_and_open_refuses_wrapping_offsets() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("c");
+        write_corpus(&dir, records(), meta()).unwrap();
+        let shard = dir.join("frames/shard-00000.safetensors");
+        let mut bytes = fs::read(&shard).unwrap();
+        let (header_len, meta) = SafeTensors::read_metadata(&bytes).unwrap();
+        let at = 8 + header_len + meta.info("trans").unwrap().data_offsets.0 + 4 * 4; // row 1, column 1
+        bytes[at..at + 4].copy_from_slice(&f32::INFINITY.to_le_bytes());
+        fs::write(&shard, &bytes).unwrap();
+        let info_path = dir.join(INFO_FILE);
+        let mut info: serde_json::Value = serde_json::from_slice(&fs::read(&info_path).unwrap()).unwrap();
+        info["shards"][0]["sha256"] = json!(sha256_hex(&bytes));
+        fs::write(&info_path, serde_json::to_vec(&info).unwrap()).unwrap();
+        let err = Corpus::open(&dir).unwrap().verify().unwrap_err();
+        assert!(matches!(err, StoreError::ShardNonFinite { tensor: "trans", row: 1, column: 1, .. }), "{err}");
+        assert!(err.to_string().contains("shard-00000") && err.to_string().contains("inf"), "{err}");
+
+        let index_path = dir.join(INDEX_FILE);
+        let index = fs::read_to_string(&index_path).unwrap();
+        let first = index.lines().next().unwrap();
+        let mut row: serde_json::Value = serde_json::from_str(first).unwrap();
+        row["offset"] = json!(u64::MAX - 1);
+        let edited = index.replacen(first, &serde_json::to_string(&row).unwrap(), 1);
+        fs::write(&index_path, edited).unwrap();
+        let err = Corpus::open(&dir).unwrap_err();
+        assert!(err.to_string().contains("row 1") && err.to_string().contains("out of range"), "{err}");
     }
 
     #[test]
