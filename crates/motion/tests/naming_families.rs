@@ -3,7 +3,8 @@
 //! without `--rig` and whose automatic mapping is checked joint by joint.
 //!
 //! `cargo test -p wbwam-motion --test naming_families -- --nocapture` prints the count of
-//! canonical joints each family maps as expected.
+//! canonical joints each family maps as expected; with `WBWAM_FAMILY_BVH_DIR=DIR` it also writes each
+//! family's rig there as `NAME.bvh`, for `wbwam motion preview` to draw.
 
 use std::path::Path;
 
@@ -291,6 +292,10 @@ fn every_naming_family_converts_without_a_rig_and_maps_joint_by_joint() {
     let mut failures = Vec::new();
     for f in families() {
         let text = bvh_text(&f);
+        if let Some(dir) = std::env::var_os("WBWAM_FAMILY_BVH_DIR") {
+            let file = f.name.replace(|c: char| !c.is_ascii_alphanumeric(), "-");
+            std::fs::write(Path::new(&dir).join(format!("{file}.bvh")), &text).unwrap();
+        }
         let bvh = Bvh::parse(&text, Path::new(f.name)).unwrap_or_else(|e| panic!("{}: the test rig does not parse: {e}", f.name));
         let expected = f.expect.iter().map(|(c, _)| if c.starts_with("left_") { 2 } else { 1 }).sum::<usize>();
         let (right, converted) = match detect(&bvh) {
