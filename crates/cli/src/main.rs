@@ -408,9 +408,10 @@ fn convert(input: &Path, rig: &RigArgs, fps: f64, out: &Path) -> Result<()> {
     } else {
         // Say which profile or rule maps the file (and, for a mapping the user has not seen, the
         // mapping), then convert with exactly that profile.
-        let (_, detection) = mapping_of(input, rig)?;
+        let (bvh, detection) = mapping_of(input, rig)?;
         println!("{}: {}", input.display(), detection.report());
-        load_motion(input, Some(detection.profile), fps).with_context(|| format!("reading {}", input.display()))?
+        let source = wbwam_motion::source::BvhSource { profile: Some(detection.profile), fps_override: None };
+        source.load_parsed(bvh, input, fps).with_context(|| format!("reading {}", input.display()))?
     };
     wbwam_motion::npz::write_canonical_npz(out, &loaded.motion, &loaded.rig)?;
     println!("{}", loaded.summary(input, out));

@@ -85,7 +85,14 @@ pub struct BvhSource {
 
 impl MotionSource for BvhSource {
     fn load(&self, path: &Path, fps: f64) -> Result<Loaded, SourceError> {
-        let mut bvh = Bvh::read(path)?;
+        self.load_parsed(Bvh::read(path)?, path, fps)
+    }
+}
+
+impl BvhSource {
+    /// [`MotionSource::load`] of a BVH already read from `path` (a caller that looked at the
+    /// skeleton first does not parse the file twice).
+    pub fn load_parsed(&self, mut bvh: Bvh, path: &Path, fps: f64) -> Result<Loaded, SourceError> {
         if let Some(f) = self.fps_override {
             bvh.frame_time = 1.0 / f;
         }
