@@ -434,7 +434,11 @@ where
     W: Write + Seek,
 {
     let ts = descr.parse().map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, format!("{descr}: {e}")))?;
-    let options = npyz::zip::write::FileOptions::default().compression_method(npyz::zip::CompressionMethod::Stored);
+    // A fixed member time (the zip epoch, 1980-01-01) instead of the clock's: the same motion gives
+    // the same bytes.
+    let options = npyz::zip::write::FileOptions::default()
+        .compression_method(npyz::zip::CompressionMethod::Stored)
+        .last_modified_time(npyz::zip::DateTime::default());
     let mut w = npz.array::<T>(name, options)?.dtype(DType::Plain(ts)).shape(shape).begin_nd()?;
     for item in items {
         w.push(item)?;
@@ -530,6 +534,17 @@ mod tests {
         assert_eq!(read_canonical_npz(&path).unwrap(), (sample(2), String::new()));
         let entries: Vec<_> = fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(entries, vec![std::ffi::OsString::from("m.npz")]);
+    }
+
+    /// The same motion written twice, a second apart, gives the same bytes (no clock in the zip).
+    #[test]
+    fn canonical_files_are_byte_reproducible() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.npz"), dir.path().join("b.npz"));
+        write_canonical_npz(&a, &sample(3), "cmu-mb31").unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(2100));
+        write_canonical_npz(&b, &sample(3), "cmu-mb31").unwrap();
+        assert_eq!(fs::read(&a).unwrap(), fs::read(&b).unwrap());
     }
 
     #[test]
