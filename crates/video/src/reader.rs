@@ -161,8 +161,8 @@ impl<R: Seek> Seek for ForwardOnly<R> {
                 SeekFrom::Current(d) => here.checked_add_signed(d),
                 SeekFrom::End(_) => None,
             };
-            if target.is_some_and(|t| t < here) {
-                let message = format!("a box ends at byte {}, before byte {here} where reading had got to (a box size smaller than its header)", target.unwrap_or(0));
+            if let Some(t) = target.filter(|&t| t < here) {
+                let message = format!("a box ends at byte {t}, before byte {here} where reading had got to (a box size smaller than its header)");
                 return Err(io::Error::new(io::ErrorKind::InvalidData, message));
             }
         }
