@@ -50,9 +50,10 @@ pub enum LerobotReadError {
         #[source]
         source: ParquetError,
     },
-    /// The parquet crate panicked decoding a page (parquet 60.2 unwraps on some corrupt page headers
-    /// and definition levels, found by wbwam-fuzz); caught, so a corrupt file is an error, not a crash.
-    #[error("{}: the parquet decoder failed on a corrupt page: {message}", .path.display())]
+    /// The parquet crate panicked decoding the file (parquet 60.2 unwraps and asserts on some corrupt
+    /// page headers, definition levels and list schemas, found by wbwam-fuzz); caught, so a corrupt
+    /// file is an error, not a crash.
+    #[error("{}: the parquet reader failed on a corrupt file: {message}", .path.display())]
     Decoder {
         /// The parquet file.
         path: PathBuf,

@@ -43,8 +43,20 @@ pub fn read_lerobot_state(root: impl AsRef<Path>, episode: usize) -> Result<LeRo
         let on_disk = list_lerobot_episodes(root).unwrap_or_default();
         return Err(LerobotReadError::EpisodeNotFound { path, episode, on_disk });
     }
-    let values = read_state_column(&path, info.state_names.len())?;
+    let values = catching_decoder_panics(&path, || read_state_column(&path, info.state_names.len()))?;
     Ok(LeRobotState { info, path, values })
+}
+
+/// `read` (a decode of the parquet file `path`) with a panic of the parquet crate turned into
+/// [`LerobotReadError::Decoder`]. Its decoder and record reader panic on some corrupt pages and
+/// schemas instead of returning an error (the newest release, 60.2, still does: found by
+/// wbwam-fuzz), so every row decode of this crate runs under `catch_unwind`, and a corrupt file is
+/// an error like every other corruption.
+fn catching_decoder_panics<T>(path: &Path, read: impl FnOnce() -> Result<T, LerobotReadError>) -> Result<T, LerobotReadError> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(read)).unwrap_or_else(|panic| {
+        let message = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| (*s).to_owned()));
+        Err(LerobotReadError::Decoder { path: path.to_path_buf(), message: message.unwrap_or_else(|| "a panic without a message".into()) })
+    })
 }
 
 /// A [`ParquetError`] on `path` as a [`LerobotReadError::Parquet`].
@@ -233,17 +245,11 @@ fn column_kind(field: &Type) -> Option<ColumnKind> {
 /// Reads every float32 (scalar or list) and int64 column of the LeRobot episode file `path`.
 ///
 /// Each list column must have the same length in every row (its dim); null values and non-finite
-/// floats are errors, as LeRobot never writes them. Errors name the file, the column and the row.
-///
-/// The parquet crate's decoder panics on some corrupt pages instead of returning an error (the
-/// newest release, 60.2, still does); the read runs under `catch_unwind` so that such a file is a
-/// [`LerobotReadError::Decoder`], as every other corruption is an error.
+/// floats are errors, as LeRobot never writes them. Errors name the file, the column and the row;
+/// a panic of the parquet decoder is [`LerobotReadError::Decoder`].
 pub fn read_lerobot_columns(path: impl AsRef<Path>) -> Result<LeRobotColumns, LerobotReadError> {
     let path = path.as_ref();
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| read_columns(path))).unwrap_or_else(|panic| {
-        let message = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| (*s).to_owned()));
-        Err(LerobotReadError::Decoder { path: path.to_path_buf(), message: message.unwrap_or_else(|| "a panic without a message".into()) })
-    })
+    catching_decoder_panics(path, || read_columns(path))
 }
 
 fn read_columns(path: &Path) -> Result<LeRobotColumns, LerobotReadError> {
