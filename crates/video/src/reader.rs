@@ -172,21 +172,25 @@ impl<R: Seek> Seek for ForwardOnly<R> {
 
 /// The sample tables of `track` must cover every one of its `samples` and no sample may be larger
 /// than the file (`bytes`): mp4 0.14 allocates a sample's stated size before reading it, divides
-/// by `samples_per_chunk`, and unwraps a missing `stts` entry (found by wbwam-fuzz).
+/// by `samples_per_chunk`, and unwraps a missing `stts` entry or one whose running count
+/// overflows (found by wbwam-fuzz).
 fn check_sample_tables(track: &Mp4Track, samples: u32, bytes: u64) -> Result<(), String> {
     let stbl = &track.trak.mdia.minf.stbl;
-    fn covered(mut counts: impl Iterator<Item = u32>) -> Option<u32> {
-        counts.try_fold(0u32, |n, c| n.checked_add(c))
-    }
-    let stts = covered(stbl.stts.entries.iter().map(|e| e.sample_count));
-    if !stts.is_some_and(|n| n >= samples) {
-        return Err(format!("stts times {stts:?} of the track's {samples} samples"));
-    }
-    if let Some(ctts) = &stbl.ctts {
-        let n = covered(ctts.entries.iter().map(|e| e.sample_count));
-        if !n.is_some_and(|n| n >= samples) {
-            return Err(format!("ctts offsets {n:?} of the track's {samples} samples"));
+    // mp4 0.14 sums a table's counts in u32 starting from 1 (the first sample's id), so the sum
+    // must stay below u32::MAX as well as cover every sample.
+    let covers = |table: &str, counts: &mut dyn Iterator<Item = u32>| {
+        let sum: u64 = counts.map(u64::from).sum();
+        if sum < u64::from(samples) {
+            Err(format!("{table} covers {sum} of the track's {samples} samples"))
+        } else if sum >= u64::from(u32::MAX) {
+            Err(format!("{table} counts sum to {sum}, past 2^32 - 2"))
+        } else {
+            Ok(())
         }
+    };
+    covers("stts", &mut stbl.stts.entries.iter().map(|e| e.sample_count))?;
+    if let Some(ctts) = &stbl.ctts {
+        covers("ctts", &mut ctts.entries.iter().map(|e| e.sample_count))?;
     }
     if samples > 0 && stbl.stsc.entries.is_empty() {
         return Err("stsc has no entries".into());

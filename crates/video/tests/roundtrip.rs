@@ -231,8 +231,16 @@ fn sample_tables_must_cover_every_sample() {
     let dir = tempfile::tempdir().unwrap();
     let (path, mut bytes, at) = video_with_box(dir.path(), b"stts");
     // size, "stts", version and flags, then the entry count.
+    let good = bytes.clone();
     bytes[at + 12..at + 16].copy_from_slice(&0u32.to_be_bytes());
     std::fs::write(&path, &bytes).unwrap();
     let msg = read_mp4_rgb(&path).unwrap_err().to_string();
-    assert!(msg.contains("v.mp4") && msg.contains("stts times Some(0) of the track's 2 samples"), "{msg}");
+    assert!(msg.contains("v.mp4") && msg.contains("stts covers 0 of the track's 2 samples"), "{msg}");
+    // An entry count that overflows mp4's running sum from 1 (it unwrapped that error too): the
+    // first entry's sample count (after the entry count) set to u32::MAX.
+    let mut bytes = good;
+    bytes[at + 16..at + 20].copy_from_slice(&u32::MAX.to_be_bytes());
+    std::fs::write(&path, &bytes).unwrap();
+    let msg = read_mp4_rgb(&path).unwrap_err().to_string();
+    assert!(msg.contains("stts counts sum to 4294967295, past 2^32 - 2"), "{msg}");
 }
