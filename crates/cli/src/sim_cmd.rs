@@ -45,7 +45,8 @@ pub enum SimCmd {
     },
     /// Evaluate a policy on the committed evaluation states (seeds 1,000,000 + k): milestone score
     /// per task with a 95 % interval, seen and unseen variations, milestone reach rates,
-    /// pelvis-support effort, foot slip; writes eval-POLICY.json and one egocentric MP4 per rollout.
+    /// pelvis-support effort, foot slip; writes eval-POLICY.json and one egocentric MP4 per rollout
+    /// (`--videos N`: for the first N of each task only, which is much faster).
     Eval {
         /// Task name, or `all`.
         #[arg(long, default_value = "all")]
@@ -65,6 +66,12 @@ pub enum SimCmd {
         /// Output directory.
         #[arg(long, default_value = "runs/sim-eval")]
         out: PathBuf,
+        /// Rollouts of each task, the first ones, written as egocentric MP4s [default: all]. The
+        /// others render only the frames the policy is queried on (one in `--replan-every`), about
+        /// 5x faster for a vision policy. Compare policies under the same setting: a rendered
+        /// frame can differ by one level in a few pixels with what was rendered before it.
+        #[arg(long, conflicts_with = "no_video")]
+        videos: Option<usize>,
         /// Skip rendering and rollout videos (state-only policies).
         #[arg(long)]
         no_video: bool,
@@ -123,12 +130,15 @@ pub fn run(cmd: SimCmd) -> Result<()> {
             print!("{}", wbwam_sim::bench::table(&wbwam_sim::bench::run(frames.get())?));
             Ok(())
         }
-        SimCmd::Eval { task, rollouts, policy, replan_every, out, no_video } => eval(task, rollouts.get(), &policy, replan_every.get(), &out, !no_video),
+        SimCmd::Eval { task, rollouts, policy, replan_every, out, videos, no_video } => {
+            let videos = if no_video { 0 } else { videos.unwrap_or(rollouts.get()) };
+            eval(task, rollouts.get(), &policy, EvalOptions { replan_every: replan_every.get(), videos, images: !no_video }, &out)
+        }
         SimCmd::Compare { a, b } => compare(&a, &b),
     }
 }
 
-fn eval(tasks: TaskSet, rollouts: usize, policy: &str, replan_every: usize, out: &Path, video: bool) -> Result<()> {
+fn eval(tasks: TaskSet, rollouts: usize, policy: &str, options: EvalOptions, out: &Path) -> Result<()> {
     let mut summaries = Vec::new();
     for t in tasks.tasks() {
         let bar = crate::bar(rollouts as u64, "{prefix} [{bar:30}] {pos}/{len} rollouts {elapsed}");
@@ -141,10 +151,9 @@ fn eval(tasks: TaskSet, rollouts: usize, policy: &str, replan_every: usize, out:
             Some(dir) => {
                 let encoder = wbwam_text::bert::BertEncoder::load_or_fetch(None).context("loading the text encoder (`wbwam text fetch`)")?;
                 let stage2 = wbwam_stage2::policy::Stage2Policy::load(Path::new(dir), Box::new(encoder), 4, 0).with_context(|| format!("loading {dir}"))?;
-                let options = EvalOptions { replan_every, video, images: true };
-                evaluate_agent(t, rollouts, Box::new(PolicyAgent::new(stage2)), "stage2", options, out, &progress)
+                evaluate_agent(t, rollouts, Box::new(PolicyAgent::new(stage2)), "stage2", EvalOptions { images: true, ..options }, out, &progress)
             }
-            None => evaluate_policy(t, rollouts, policy, replan_every, out, video, &progress),
+            None => evaluate_policy(t, rollouts, policy, options, out, &progress),
         };
         summaries.push(summary.with_context(|| format!("{} with {policy}", t.name()))?);
         bar.finish_and_clear();

@@ -79,7 +79,7 @@ pub fn run(frames: usize) -> Result<Vec<Figure>, EvalError> {
         let mut env = Env::new(TaskKind::ToyTransfer, mode)?;
         let model = wbwam_robot::builtin::model_by_name("g1-hw").expect("built in").map_err(SimError::Robot)?;
         let mut agent = ExpertAgent(Expert::new(model));
-        let r = rollout(&mut env, &mut agent, InitState::from_seed(TaskKind::ToyTransfer, 0), 0, 1, |_| {})?;
+        let r = rollout(&mut env, &mut agent, InitState::from_seed(TaskKind::ToyTransfer, 0), 0, 1, None)?;
         out.push(Figure { name: format!("closed-loop expert, toy-transfer, {label} mode"), value: r.sim_seconds / r.wall_seconds, unit: "x real time" });
     }
     Ok(out)

@@ -163,6 +163,8 @@ struct Ids {
 pub struct Env {
     task: TaskKind,
     mode: ObsMode,
+    /// Whether the next observations carry the image in rgb mode ([`Env::set_images`]).
+    images: bool,
     robot: RobotModel,
     support: Box<dyn PelvisSupport>,
     episode: Option<Episode>,
@@ -207,12 +209,24 @@ impl Env {
     /// An environment with a given pelvis support.
     pub fn with_support(task: TaskKind, mode: ObsMode, support: Box<dyn PelvisSupport>) -> Result<Env, SimError> {
         let robot = wbwam_robot::builtin::model_by_name("g1-hw").expect("g1-hw is built in").map_err(SimError::Robot)?;
-        Ok(Env { task, mode, robot, support, episode: None })
+        Ok(Env { task, mode, images: true, robot, support, episode: None })
     }
 
     /// The task.
     pub fn task(&self) -> TaskKind {
         self.task
+    }
+
+    /// Whether the observations that follow carry the egocentric image (rgb mode; on from the
+    /// start). Rendering is most of a step's cost, so a loop that looks only at the frames it
+    /// queries on turns it off in between; the image of a frame is the same either way.
+    pub fn set_images(&mut self, on: bool) {
+        self.images = on;
+    }
+
+    /// The observation mode of the next step: `mode`, or state only while images are off.
+    fn observed_mode(&self) -> ObsMode {
+        if self.images { self.mode } else { ObsMode::State }
     }
 
     /// Starts the episode of `seed` (its [`InitState`]).
@@ -304,13 +318,14 @@ impl Env {
         // Slip is measured from where the feet stand once settled.
         ep.last_feet = ep.ids.feet.map(|b| xpos(&ep.data, b));
         ep.history.reset(&to_f32(&ep.state()));
-        let obs = ep.observe(self.mode)?;
+        let obs = ep.observe(self.observed_mode())?;
         self.episode = Some(ep);
         Ok(obs)
     }
 
     /// Advances one control frame under a 34-D action.
     pub fn step(&mut self, action: &[f64; ACTION_DIM]) -> Result<Step, SimError> {
+        let mode = self.observed_mode();
         let ep = self.episode.as_mut().ok_or(SimError::NotReset)?;
         if ep.done {
             return Err(SimError::EpisodeOver);
@@ -329,7 +344,7 @@ impl Env {
         ep.fell = ep.fell || world.fallen();
         let limit = (self.task.time_limit() * crate::scene::CONTROL_HZ).round() as usize;
         ep.done = ep.fell || reached == ep.milestones.reached.len() || ep.frame >= limit;
-        let observation = ep.observe(self.mode)?;
+        let observation = ep.observe(mode)?;
         Ok(Step { observation, done: ep.done })
     }
 

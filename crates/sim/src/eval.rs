@@ -8,6 +8,14 @@
 //! through [`wbwam_policy::WebsocketPolicy`]), which sees only the image, proprioception (with its
 //! motion history, the states of the last 16 control frames, which the environment records every
 //! frame whatever `replan_every` is) and instruction.
+//!
+//! The camera is rendered only where an image is looked at: every frame of a rollout that is
+//! recorded as MP4, otherwise only the frames the policy is queried on. Rendering and encoding
+//! are 70 % of a Stage II rollout's time (224 x 224 llvmpipe, OpenH264). The physics is the same
+//! either way, but llvmpipe's image of a frame can differ by one level in a few pixels with what
+//! it rendered before (box-transfer state 0, frame 160: 4 of 150,528 values), and a closed loop
+//! can amplify that; so a recorded rollout may diverge from an unrecorded one. Every command is
+//! reproducible; compare policies under the same `videos` setting.
 
 use std::path::{Path, PathBuf};
 
@@ -242,34 +250,42 @@ pub struct RolloutResult {
     pub slip_cm_per_s: f64,
 }
 
-/// Runs one rollout from `init` with `replan_every` rows per query; `frames` receives each
-/// egocentric image (rgb mode), the initial one included.
-pub fn rollout(env: &mut Env, agent: &mut dyn Agent, init: InitState, index: usize, replan_every: usize, mut frames: impl FnMut(&[u8])) -> Result<RolloutResult, EvalError> {
+/// Runs one rollout from `init` with `replan_every` rows per query. With `frames`, every frame
+/// is rendered (rgb mode) and `frames` receives each egocentric image, the initial one included;
+/// without, only the frames the agent is queried on are.
+pub fn rollout(env: &mut Env, agent: &mut dyn Agent, init: InitState, index: usize, replan_every: usize, mut frames: Option<&mut dyn FnMut(&[u8])>) -> Result<RolloutResult, EvalError> {
     let wall = std::time::Instant::now();
     let seed = init.seed;
     let split = init.variation.split();
+    let recording = frames.is_some();
+    let mut record = |obs: &Observation| {
+        if let (Some(f), Some(img)) = (frames.as_mut(), &obs.image) {
+            f(img);
+        }
+    };
+    env.set_images(true);
     let mut obs = env.reset_to(init)?;
     agent.reset(env, index)?;
-    if let Some(img) = &obs.image {
-        frames(img);
-    }
+    record(&obs);
     let every = agent.replan_every().unwrap_or(replan_every).max(1);
     'episode: loop {
         let chunk = agent.chunk(&obs)?;
         if chunk.is_empty() {
             return Err(EvalError::EmptyChunk { rollout: index, frame: obs.frame });
         }
-        for action in chunk.iter().take(every) {
+        let rows = chunk.len().min(every);
+        for (row, action) in chunk.iter().take(every).enumerate() {
+            // The last row's observation is the next query's.
+            env.set_images(recording || row + 1 == rows);
             let step = env.step(action)?;
             obs = step.observation;
-            if let Some(img) = &obs.image {
-                frames(img);
-            }
+            record(&obs);
             if step.done {
                 break 'episode;
             }
         }
     }
+    env.set_images(true);
     let e = env.evaluate()?;
     let weight = env.robot_weight();
     Ok(RolloutResult {
@@ -288,33 +304,47 @@ pub fn rollout(env: &mut Env, agent: &mut dyn Agent, init: InitState, index: usi
     })
 }
 
+/// Which rollouts [`evaluate_task`] records, and where.
+#[derive(Clone, Copy, Debug)]
+pub struct Videos<'a> {
+    /// Folder of the MP4s.
+    pub dir: &'a Path,
+    /// The policy's name in the file names.
+    pub policy: &'a str,
+    /// How many rollouts, the first ones, are recorded.
+    pub rollouts: usize,
+}
+
 /// Runs `rollouts` rollouts of `task` from its committed evaluation states; with `videos`, writes
-/// `rollout_KK_{policy}.mp4` (egocentric, 30 fps) there. `progress(done)` follows along.
+/// `rollout_KK_{policy}.mp4` (egocentric, 30 fps) for the first `videos.rollouts` of them.
+/// `progress(done)` follows along.
 pub fn evaluate_task(
     env: &mut Env,
     agent: &mut dyn Agent,
     rollouts: usize,
     replan_every: usize,
-    videos: Option<(&Path, &str)>,
+    videos: Option<Videos<'_>>,
     progress: &dyn Fn(usize),
 ) -> Result<Vec<RolloutResult>, EvalError> {
     let mut results = Vec::new();
     for (k, init) in InitState::evaluation(env.task()).into_iter().take(rollouts).enumerate() {
-        let mut writer = match videos {
-            Some((dir, policy)) => {
+        let mut writer = match videos.filter(|v| k < v.rollouts) {
+            Some(v) => {
                 let cfg = VideoConfig { width: IMAGE_SIZE as u32, height: IMAGE_SIZE as u32, fps: CONTROL_FPS };
-                Some(Mp4Writer::create(&dir.join(format!("rollout_{k:02}_{}.mp4", file_safe(policy))), cfg)?)
+                Some(Mp4Writer::create(&v.dir.join(format!("rollout_{k:02}_{}.mp4", file_safe(v.policy))), cfg)?)
             }
             None => None,
         };
+        let recording = writer.is_some();
         let mut video_error = None;
-        let r = rollout(env, agent, init, k, replan_every, |rgb| {
+        let mut push = |rgb: &[u8]| {
             if let Some(w) = writer.as_mut() {
                 if let Err(e) = w.push_rgb(rgb) {
                     video_error.get_or_insert(e);
                 }
             }
-        })?;
+        };
+        let r = rollout(env, agent, init, k, replan_every, if recording { Some(&mut push) } else { None })?;
         if let Some(e) = video_error {
             return Err(e.into());
         }
@@ -576,9 +606,9 @@ pub fn summary_table(rows: &[TaskSummary]) -> String {
 /// Evaluates the policy `spec` ([`agent_from_spec`]) on the first `rollouts` committed states of
 /// `task`: one egocentric MP4 per rollout in `out/TASK/` when `video`, and `rollouts-POLICY.json`
 /// there; returns the task's summary. `progress` gets the policy's name and the rollouts done.
-pub fn evaluate_policy(task: TaskKind, rollouts: usize, spec: &str, replan_every: usize, out: &Path, video: bool, progress: &dyn Fn(&str, usize)) -> Result<TaskSummary, EvalError> {
+pub fn evaluate_policy(task: TaskKind, rollouts: usize, spec: &str, options: EvalOptions, out: &Path, progress: &dyn Fn(&str, usize)) -> Result<TaskSummary, EvalError> {
     let (agent, name) = agent_from_spec(task, spec)?;
-    evaluate_agent(task, rollouts, agent, &name, EvalOptions { replan_every, video, images: video }, out, progress)
+    evaluate_agent(task, rollouts, agent, &name, options, out, progress)
 }
 
 /// How [`evaluate_agent`] runs.
@@ -586,8 +616,8 @@ pub fn evaluate_policy(task: TaskKind, rollouts: usize, spec: &str, replan_every
 pub struct EvalOptions {
     /// Control steps executed from each chunk before the next query.
     pub replan_every: usize,
-    /// Write one egocentric MP4 per rollout.
-    pub video: bool,
+    /// How many rollouts of each task, the first ones, are written as egocentric MP4s.
+    pub videos: usize,
     /// Render the egocentric camera for the agent (a vision policy needs it).
     pub images: bool,
 }
@@ -597,11 +627,12 @@ pub fn evaluate_agent(task: TaskKind, rollouts: usize, mut agent: Box<dyn Agent>
     if rollouts > crate::task::EVAL_STATES {
         return Err(EvalError::TooManyRollouts { asked: rollouts, max: crate::task::EVAL_STATES });
     }
-    let (replan_every, video, name) = (options.replan_every, options.video, name.to_string());
+    let (replan_every, name) = (options.replan_every, name.to_string());
+    let video = options.videos > 0;
     let mut env = Env::new(task, if video || options.images { crate::env::ObsMode::Rgb } else { crate::env::ObsMode::State })?;
     let dir = out.join(task.name());
     std::fs::create_dir_all(&dir).map_err(|source| EvalError::Io { path: dir.clone(), source })?;
-    let videos = video.then_some((dir.as_path(), name.as_str()));
+    let videos = video.then_some(Videos { dir: &dir, policy: &name, rollouts: options.videos });
     let results = evaluate_task(&mut env, agent.as_mut(), rollouts, replan_every, videos, &|n| progress(&name, n))?;
     write_json(&dir.join(format!("rollouts-{}.json", file_safe(&name))), &results)?;
     Ok(summarize(task, &name, &results))

@@ -65,7 +65,7 @@ fn demonstrations_are_deterministic_replayable_and_readable_without_wbwam() {
     let mut env = Env::new(task, ObsMode::Rgb).unwrap();
     let mut replay = ReplayAgent::new(actions);
     let mut rendered = Vec::new();
-    let r = rollout(&mut env, &mut replay, InitState::from_seed(task, 0), 0, 32, |rgb| rendered.extend_from_slice(rgb)).unwrap();
+    let r = rollout(&mut env, &mut replay, InitState::from_seed(task, 0), 0, 32, Some(&mut |rgb: &[u8]| rendered.extend_from_slice(rgb))).unwrap();
     assert_eq!(r.points, task.max_points(), "replay of demonstration 0 from seed 0");
     // The expert re-run renders the frames the dataset's video was encoded from (the replay saw one
     // more, after the last action).

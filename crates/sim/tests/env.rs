@@ -100,3 +100,39 @@ fn standing_still_scores_nothing() {
         assert!(!e.fell, "{} falls standing still", task.name());
     }
 }
+
+/// The egocentric images of control frames 0..=`frames` under a slowly moving arm, rendered only
+/// at the frames in `looked_at` (the others `None`).
+fn images(looked_at: &[usize], frames: usize) -> Vec<Option<Vec<u8>>> {
+    let mut env = Env::new(TaskKind::ToyPickup, ObsMode::Rgb).unwrap();
+    env.set_images(looked_at.contains(&0));
+    let mut out = vec![env.reset(2).unwrap().image];
+    for f in 1..=frames {
+        let mut a = Command::default().to_vector();
+        a[0] += 0.02 * f as f64;
+        env.set_images(looked_at.contains(&f));
+        out.push(env.step(&a).unwrap().observation.image);
+    }
+    out
+}
+
+/// Rendering only the frames looked at gives each of them its image: the one of every frame
+/// rendered in sequence, up to llvmpipe's one-level differences in a few pixels (`eval`'s docs).
+#[test]
+fn images_off_between_queries_skip_those_frames_and_keep_the_others() {
+    let every: Vec<usize> = (0..=12).collect();
+    let all = images(&every, 12);
+    assert!(all.iter().all(Option::is_some));
+    assert_ne!(all[4], all[12], "the view changes");
+    let sparse = images(&[0, 4, 12], 12);
+    for (f, (a, s)) in all.iter().zip(&sparse).enumerate() {
+        match (f, a, s) {
+            (0 | 4 | 12, Some(a), Some(s)) => {
+                let off: Vec<i16> = a.iter().zip(s).map(|(&x, &y)| x as i16 - y as i16).filter(|&d| d != 0).collect();
+                assert!(off.len() * 1000 <= a.len() && off.iter().all(|d| d.abs() <= 1), "frame {f}: {} values differ, by up to {:?}", off.len(), off.iter().map(|d| d.abs()).max());
+            }
+            (0 | 4 | 12, _, None) => panic!("frame {f} was asked for and has no image"),
+            _ => assert!(s.is_none(), "frame {f} was not asked for"),
+        }
+    }
+}

@@ -76,7 +76,7 @@ fn each_query_sees_the_states_of_the_previous_16_control_frames() {
         let truth = states(task, init.clone());
         agent.0.seen.clear();
         agent.0.every = every;
-        let result = rollout(&mut env, &mut agent, init, k, every, |_| {}).unwrap();
+        let result = rollout(&mut env, &mut agent, init, k, every, None).unwrap();
         assert_eq!(agent.0.resets, k + 1);
         let frames = truth.len() - 1;
         assert_eq!(((result.sim_seconds * 30.0).round() as usize), frames, "every {every}");

@@ -59,7 +59,7 @@ fn a_served_policy_is_judged_exactly_like_the_same_chunks_in_process() {
     let task = TaskKind::ToyTransfer;
     let init = InitState::evaluation(task).remove(0);
     let mut env = Env::new(task, ObsMode::Rgb).unwrap();
-    let served = rollout(&mut env, &mut remote, init.clone(), 0, CHUNK_ROWS, |_| {}).unwrap();
+    let served = rollout(&mut env, &mut remote, init.clone(), 0, CHUNK_ROWS, None).unwrap();
     // The same chunk as the server computes it (the printed values parsed as float64, the ramp
     // added in float64, then float32 on the wire), replayed.
     let parsed: Vec<f64> = hold32.iter().map(|v| v.parse().unwrap()).collect();
@@ -75,7 +75,7 @@ fn a_served_policy_is_judged_exactly_like_the_same_chunks_in_process() {
     let sequence: Vec<[f64; 34]> = chunk.iter().cycle().take(frames).copied().collect();
     let mut local = ReplayAgent::new(vec![sequence]);
     let mut env2 = Env::new(task, ObsMode::Rgb).unwrap();
-    let reference = rollout(&mut env2, &mut local, init, 0, CHUNK_ROWS, |_| {}).unwrap();
+    let reference = rollout(&mut env2, &mut local, init, 0, CHUNK_ROWS, None).unwrap();
     assert_eq!(served.milestones, reference.milestones);
     assert_eq!(served.sim_seconds, reference.sim_seconds);
     assert!((served.sim_seconds - task.time_limit()).abs() < 0.05, "ran to the time limit");
@@ -84,6 +84,6 @@ fn a_served_policy_is_judged_exactly_like_the_same_chunks_in_process() {
     // And the ramp mattered: a chunk in the wrong row order ends elsewhere.
     let reversed: Vec<[f64; 34]> = chunk.iter().rev().cycle().take(frames).copied().collect();
     let mut env3 = Env::new(task, ObsMode::Rgb).unwrap();
-    rollout(&mut env3, &mut ReplayAgent::new(vec![reversed]), InitState::evaluation(task).remove(0), 0, CHUNK_ROWS, |_| {}).unwrap();
+    rollout(&mut env3, &mut ReplayAgent::new(vec![reversed]), InitState::evaluation(task).remove(0), 0, CHUNK_ROWS, None).unwrap();
     assert!(env3.physics_state().0 != a);
 }
