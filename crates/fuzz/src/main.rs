@@ -260,6 +260,17 @@ fn real_main() -> anyhow::Result<bool> {
     Ok(!failed)
 }
 
+/// Removes the scratch folders a dead child `pid` left (a crash skips their `Drop`).
+fn remove_scratch(target: &str, pid: u32) {
+    let prefix = targets::scratch_prefix(target, pid);
+    let tmp = std::env::temp_dir();
+    for entry in std::fs::read_dir(&tmp).into_iter().flatten().flatten() {
+        if entry.file_name().to_str().is_some_and(|n| n.starts_with(&prefix)) {
+            let _ = std::fs::remove_dir_all(entry.path());
+        }
+    }
+}
+
 /// Runs the campaign of `target` in child processes until its budget is spent: a child that dies
 /// (abort, signal, the memory watchdog) becomes a `crash` finding with the input it saved, and the
 /// next child goes on with another seed stream for the rest of the budget.
@@ -293,7 +304,9 @@ fn supervise(target: &str, entry: &str, cli: &Cli, opts: &Options) -> anyhow::Re
                 cmd.arg(flag);
             }
         }
-        let status = cmd.status().context("starting the campaign child")?;
+        let mut process = cmd.spawn().context("starting the campaign child")?;
+        let status = process.wait().context("waiting for the campaign child")?;
+        remove_scratch(target, process.id());
         if let Ok(text) = std::fs::read_to_string(&report_file) {
             if let Ok(v) = serde_json::from_str(&text) {
                 total.absorb(Report::from_json(&v));
@@ -342,3 +355,21 @@ fn supervise(target: &str, entry: &str, cli: &Cli, opts: &Options) -> anyhow::Re
     Ok(total)
 }
 
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_dead_childs_scratch_folders_are_removed_and_no_others() {
+        // Process ids above the kernel's maximum (2^22) belong to no live child.
+        let (dead, other) = (4_200_000_001, 4_200_000_002);
+        let make = |pid| tempfile::Builder::new().prefix(&targets::scratch_prefix("bvh", pid)).tempdir().unwrap().keep();
+        let (a, b, c) = (make(dead), make(dead), make(other));
+        std::fs::write(a.join("input.bvh"), b"HIERARCHY").unwrap();
+        remove_scratch("bvh", dead);
+        assert!(!a.exists() && !b.exists(), "the dead child's folders stay");
+        assert!(c.exists(), "another process's folder went too");
+        std::fs::remove_dir_all(c).unwrap();
+    }
+}

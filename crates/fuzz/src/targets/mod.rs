@@ -328,9 +328,15 @@ pub fn find(name: &str) -> Option<TargetDef> {
     all().into_iter().find(|t| t.name == name)
 }
 
-/// A scratch folder for a harness's files (removed when the harness is dropped).
+/// A scratch folder for a harness's files (removed when the harness is dropped, or by the
+/// supervisor when the process dies: its name starts with [`scratch_prefix`]).
 pub fn scratch(target: &str) -> anyhow::Result<tempfile::TempDir> {
-    Ok(tempfile::Builder::new().prefix(&format!("wbwam-fuzz-{target}-")).tempdir()?)
+    Ok(tempfile::Builder::new().prefix(&scratch_prefix(target, std::process::id())).tempdir()?)
+}
+
+/// How the scratch folders of process `pid` fuzzing `target` begin.
+pub fn scratch_prefix(target: &str, pid: u32) -> String {
+    format!("wbwam-fuzz-{target}-{pid}-")
 }
 
 /// `dir/name`, for the input file of a path-taking reader.
