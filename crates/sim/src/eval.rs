@@ -604,8 +604,8 @@ pub fn summary_table(rows: &[TaskSummary]) -> String {
 }
 
 /// Evaluates the policy `spec` ([`agent_from_spec`]) on the first `rollouts` committed states of
-/// `task`: one egocentric MP4 per rollout in `out/TASK/` when `video`, and `rollouts-POLICY.json`
-/// there; returns the task's summary. `progress` gets the policy's name and the rollouts done.
+/// `task`: an egocentric MP4 for each of the first `options.videos` rollouts in `out/TASK/`, and
+/// `rollouts-POLICY.json` there; returns the task's summary. `progress` gets the policy's name and the rollouts done.
 pub fn evaluate_policy(task: TaskKind, rollouts: usize, spec: &str, options: EvalOptions, out: &Path, progress: &dyn Fn(&str, usize)) -> Result<TaskSummary, EvalError> {
     let (agent, name) = agent_from_spec(task, spec)?;
     evaluate_agent(task, rollouts, agent, &name, options, out, progress)
