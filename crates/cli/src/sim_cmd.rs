@@ -68,7 +68,7 @@ pub enum SimCmd {
         out: PathBuf,
         /// Rollouts of each task, the first ones, written as egocentric MP4s [default: all]. The
         /// others render only the frames the policy is queried on (one in `--replan-every`), about
-        /// 5x faster for a vision policy. Compare policies under the same setting: a rendered
+        /// 4x faster for a Stage II policy. Compare policies under the same setting: a rendered
         /// frame can differ by one level in a few pixels with what was rendered before it.
         #[arg(long, conflicts_with = "no_video")]
         videos: Option<usize>,

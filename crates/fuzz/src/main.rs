@@ -355,7 +355,6 @@ fn supervise(target: &str, entry: &str, cli: &Cli, opts: &Options) -> anyhow::Re
     Ok(total)
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -219,7 +219,8 @@ impl Env {
 
     /// Whether the observations that follow carry the egocentric image (rgb mode; on from the
     /// start). Rendering is most of a step's cost, so a loop that looks only at the frames it
-    /// queries on turns it off in between; the image of a frame is the same either way.
+    /// queries on turns it off in between. The physics is the same either way; the image of a
+    /// frame may differ by one level in a few pixels (llvmpipe, see [`crate::eval`]).
     pub fn set_images(&mut self, on: bool) {
         self.images = on;
     }
